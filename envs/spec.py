@@ -1,0 +1,147 @@
+"""Scenario specification: the typed form of one entry of a scenario file.
+
+Field names are the contract of design section 4; tools outside the project
+write such files. Optional fields may be added, never renamed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from envs.config import ConfigError, check_range
+from envs.vocab import CATEGORIES, COLORS, FAMILIES, PLACES, RELATIONS, SIDES
+
+
+def _choice(path: str, name: str, value, allowed) -> None:
+    if value is not None and value not in allowed:
+        raise ConfigError(f"{path}.{name}" if path else name,
+                          f"{value!r} is not allowed; allowed: {', '.join(allowed)}")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Pinhole front camera. Defaults match the paper's 1600x900 frames."""
+
+    width: int = 1600
+    height: int = 900
+    fov_deg: float = 64.0        # horizontal field of view
+    mount_height_m: float = 1.5  # above the ground
+    pitch_deg: float = 2.0       # positive looks down
+    forward_offset_m: float = 0.5  # ahead of the ego centre
+
+    def _validate(self, path: str) -> None:
+        check_range(path, "width", self.width, 32, 4096)
+        check_range(path, "height", self.height, 32, 4096)
+        check_range(path, "fov_deg", self.fov_deg, 10.0, 150.0)
+        check_range(path, "mount_height_m", self.mount_height_m, 0.3, 5.0)
+        check_range(path, "pitch_deg", self.pitch_deg, -30.0, 45.0)
+        check_range(path, "forward_offset_m", self.forward_offset_m, -3.0, 3.0)
+
+
+@dataclass(frozen=True)
+class EgoSpec:
+    speed_mps: float = 8.0
+    lane: int = 0      # curbside: 0 = the ego's driving lane
+    s_m: float = 0.0   # start position along the road
+
+    def _validate(self, path: str) -> None:
+        check_range(path, "speed_mps", self.speed_mps, 0.0, 30.0)
+        check_range(path, "lane", self.lane, 0, 0)
+        check_range(path, "s_m", self.s_m, -50.0, 500.0)
+
+
+@dataclass(frozen=True)
+class TrafficSpec:
+    count: int = 0
+    speed_mps: float = 9.0
+
+    def _validate(self, path: str) -> None:
+        check_range(path, "count", self.count, 0, 20)
+        check_range(path, "speed_mps", self.speed_mps, 0.0, 30.0)
+
+
+@dataclass(frozen=True)
+class LandmarkSpec:
+    """A landmark. Curbside: `side` + `s_m` (+ optional `place`); parking: `spot`."""
+
+    id: str
+    category: str
+    color: str | None = None
+    side: str | None = None
+    s_m: float | None = None
+    spot: tuple[int, int] | None = None   # parking: [row, index]; row 0 left, 1 right
+    place: str | None = None               # curbside: lane | curb | sidewalk
+    heading: Literal["with", "against"] | None = None  # vehicles: facing with/against ego travel
+
+    def _validate(self, path: str) -> None:
+        _choice(path, "category", self.category, CATEGORIES)
+        _choice(path, "color", self.color, COLORS)
+        _choice(path, "side", self.side, SIDES)
+        _choice(path, "place", self.place, PLACES)
+        check_range(path, "s_m", self.s_m, -20.0, 500.0)
+        if not self.id:
+            raise ConfigError(f"{path}.id", "must be a non-empty string")
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    relation: str
+    landmark: str
+
+    def _validate(self, path: str) -> None:
+        _choice(path, "relation", self.relation, RELATIONS)
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    id: str
+    family: str
+    seed: int = 0
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    ego: EgoSpec = field(default_factory=EgoSpec)
+    traffic: TrafficSpec = field(default_factory=TrafficSpec)
+    landmarks: tuple[LandmarkSpec, ...] = ()
+    instruction: str = ""
+    targets: tuple[TargetSpec, ...] = ()
+    max_steps: int = 150
+    type: str | None = None  # optional label: no-target | single-target | multi-target
+
+    def _validate(self, path: str) -> None:
+        _choice(path, "family", self.family, FAMILIES)
+        check_range(path, "max_steps", self.max_steps, 1, 10000)
+        check_range(path, "seed", self.seed, 0, 2**32 - 1)
+        _choice(path, "type", self.type, ("no-target", "single-target", "multi-target"))
+        if not self.id:
+            raise ConfigError(f"{path}.id", "must be a non-empty string")
+
+    def landmark(self, landmark_id: str) -> LandmarkSpec:
+        for lm in self.landmarks:
+            if lm.id == landmark_id:
+                return lm
+        raise KeyError(landmark_id)
+
+
+@dataclass(frozen=True)
+class GenerateSpec:
+    family: str
+    count: int
+    seed: int = 0
+    mix: dict[str, float] = field(
+        default_factory=lambda: {"no-target": 0.3, "single-target": 0.5, "multi-target": 0.2}
+    )
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    traffic: TrafficSpec = field(default_factory=TrafficSpec)
+    max_steps: int = 150
+
+    def _validate(self, path: str) -> None:
+        _choice(path, "family", self.family, FAMILIES)
+        check_range(path, "count", self.count, 1, 1_000_000)
+        allowed = ("no-target", "single-target", "multi-target")
+        for key, value in self.mix.items():
+            if key not in allowed:
+                raise ConfigError(f"{path}.mix.{key}", f"unknown sample type; allowed: {', '.join(allowed)}")
+            if not (0.0 <= value <= 1.0):
+                raise ConfigError(f"{path}.mix.{key}", f"{value!r} is out of range; allowed: 0 to 1")
+        total = sum(self.mix.values())
+        if abs(total - 1.0) > 1e-6:
+            raise ConfigError(f"{path}.mix", f"shares sum to {total:g}; they must sum to 1")
