@@ -165,3 +165,8 @@ def check_range(path: str, name: str, value: float | int | None, lo: float, hi: 
         return
     if not (lo <= value <= hi):
         raise ConfigError(_join(path, name), f"{value!r} is out of range; allowed: {lo} to {hi}")
+
+
+def at(path: str, name: str) -> str:
+    """Join a field path and a child name: at('scenarios[3]', 'landmarks[1]')."""
+    return f"{path}.{name}" if path else name

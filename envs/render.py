@@ -1,0 +1,294 @@
+"""Front-camera renderer with exact ground truth.
+
+`Renderer.render(scene, ego_xyh, movers)` returns a `Frame`: RGB, z-depth,
+road mask, instance ids, the landmark table and the target regions (world
+polygon, amodal and visible image polygon and mask, presence). The static
+geometry of a scene (ground, props, landmarks) is flattened once and cached on
+the scene; each frame only the moving vehicles are appended.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from envs import raster
+from envs.camera import NEAR_M, Camera, CameraPose, Intrinsics
+from envs.meshes import Mesh, box_mesh, landmark_mesh
+from envs.scene import Scene
+from envs.spec import CameraSpec
+
+FAR_M = 400.0
+TERRAIN_RGB = (98, 108, 84)
+SKY_TOP = np.array([92, 140, 205], dtype=np.float64)
+SKY_HORIZON = np.array([196, 212, 228], dtype=np.float64)
+PRESENT_BOX_FRACTION = 0.5      # landmark 2D box at least half inside the image
+PRESENT_MASK_FRACTION = 0.001   # region visible mask at least 0.1% of the image
+MOVER_INSTANCE_BASE = 1000
+
+
+@dataclass(frozen=True)
+class Mover:
+    """A moving (traffic) vehicle: drawn and in the instance buffer, not a landmark."""
+
+    x: float
+    y: float
+    heading: float
+    category: str = "car"
+    color: str | None = "silver"
+
+
+@dataclass
+class LandmarkView:
+    id: str
+    category: str
+    color: str | None
+    side: str
+    place: str
+    instance_id: int
+    box3d: dict
+    box2d: list[float] | None        # x0, y0, x1, y1 (unclipped projection)
+    fraction_in_image: float
+    fraction_visible: float          # visible pixels / amodal pixels in the image
+    visible_px: int
+    distance_m: float                # from the camera, on the ground
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class RegionView:
+    index: int
+    relation: str
+    landmark_id: str
+    world_polygon: np.ndarray        # (4, 2)
+    image_polygon: np.ndarray        # (M, 2) amodal projection, near-clipped (may be empty)
+    mask_amodal: np.ndarray          # (H, W) bool
+    mask_visible: np.ndarray         # (H, W) bool: amodal & visible road
+    visible_px: int
+    present: bool
+    distance_m: float
+
+    def visible_polygons(self) -> list[np.ndarray]:
+        """Outer contours of the visible mask as float pixel polygons."""
+        contours, _ = cv2.findContours(self.mask_visible.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+        return [c.reshape(-1, 2).astype(np.float64) + 0.5 for c in contours if len(c) >= 3]
+
+
+@dataclass
+class Frame:
+    rgb: np.ndarray          # (H, W, 3) uint8
+    depth: np.ndarray        # (H, W) float32 metres, inf for sky
+    road: np.ndarray         # (H, W) bool, visible drivable surface
+    instance: np.ndarray     # (H, W) int16: 0 background, landmark index + 1, movers >= 1000
+    landmarks: list[LandmarkView]
+    regions: list[RegionView]
+    intrinsics: Intrinsics
+    pose: CameraPose
+    ego: tuple[float, float, float]
+    _gt: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def present_regions(self) -> list[RegionView]:
+        return [r for r in self.regions if r.present]
+
+    @property
+    def frame_type(self) -> str:
+        n = len(self.present_regions)
+        return "no-target" if n == 0 else ("single-target" if n == 1 else "multi-target")
+
+    @property
+    def gt_mask(self) -> np.ndarray:
+        """Union of the present regions' visible masks."""
+        if self._gt is None:
+            m = np.zeros(self.road.shape, dtype=bool)
+            for r in self.present_regions:
+                m |= r.mask_visible
+            self._gt = m
+        return self._gt
+
+
+@dataclass
+class _Geometry:
+    verts: np.ndarray
+    fptr: np.ndarray
+    fflags: np.ndarray
+    fobj: np.ndarray
+    colors: np.ndarray
+    inst: np.ndarray
+    road: np.ndarray
+    n_ground: int
+    _surf: tuple | None = None
+
+    def surfaces(self):
+        if self._surf is None:
+            self._surf = _surfaces(self.colors, self.inst, self.road)
+        return self._surf
+
+
+def _surfaces(colors, inst, road):
+    """Surface table: 0 sky, 1 terrain, 2 + f for face f."""
+    nf = len(colors)
+    scolor = np.empty((nf + 2, 3), np.uint8)
+    scolor[0] = 0
+    scolor[1] = TERRAIN_RGB
+    scolor[2:] = colors
+    sinst = np.zeros(nf + 2, np.int32)
+    sinst[2:] = inst
+    sroad = np.zeros(nf + 2, np.uint8)
+    sroad[2:] = road
+    return scolor, sinst, sroad, np.arange(2, nf + 2, dtype=np.int32)
+
+
+def _flatten(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, bool]]) -> _Geometry:
+    """parts: (verts, fptr, colors, flags, obj, inst, road) per mesh instance."""
+    verts, fptrs, flags, objs, colors, insts, roads = [], [], [], [], [], [], []
+    base = 0
+    for v, fp, col, fl, ob, ins, rd in parts:
+        nf = len(fp) - 1
+        verts.append(v)
+        fptrs.append(fp[:-1] + base)
+        base += fp[-1]
+        flags.append(np.full(nf, fl, np.uint8))
+        objs.append(np.full(nf, ob, np.int32))
+        colors.append(col)
+        insts.append(np.full(nf, ins, np.int32))
+        roads.append(np.full(nf, rd, np.uint8))
+    if not parts:
+        return _Geometry(np.zeros((0, 3)), np.zeros(1, np.int32), np.zeros(0, np.uint8), np.zeros(0, np.int32),
+                         np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), np.zeros(0, np.uint8), 0)
+    fptr = np.concatenate(fptrs + [np.array([base])]).astype(np.int32)
+    return _Geometry(np.ascontiguousarray(np.concatenate(verts), dtype=np.float64), fptr,
+                     np.concatenate(flags), np.concatenate(objs), np.concatenate(colors).astype(np.uint8),
+                     np.concatenate(insts), np.concatenate(roads), 0)
+
+
+def _ground_part(poly: np.ndarray, color, road: bool):
+    v = np.column_stack([poly, np.zeros(len(poly))])
+    return (v, np.array([0, len(poly)], np.int32), np.array([color], np.uint8), raster.FLAG_GROUND, -1, 0, road)
+
+
+def _mesh_part(mesh: Mesh, x, y, heading, obj: int, inst: int):
+    return (mesh.transformed(x, y, heading), mesh.fptr, mesh.colors, 0, obj, inst, False)
+
+
+def static_geometry(scene: Scene) -> _Geometry:
+    """Flattened static faces of a scene, cached on it: ground first, then objects."""
+    if scene._geometry is None:
+        parts = [_ground_part(g.polygon, g.color, g.road) for g in scene.ground]
+        n_ground = len(parts)
+        for p in scene.props:
+            parts.append(_mesh_part(box_mesh(p.length, p.width, p.height, p.color), p.x, p.y, p.heading, -1, 0))
+        for lm in scene.landmarks:
+            parts.append(_mesh_part(landmark_mesh(lm.category, lm.color), lm.x, lm.y, lm.heading,
+                                    lm.index, lm.instance_id))
+        geo = _flatten(parts)
+        geo.n_ground = n_ground
+        scene._geometry = geo
+    return scene._geometry
+
+
+class Renderer:
+    """Renders scenes through one camera configuration."""
+
+    def __init__(self, camera: Camera | CameraSpec | None = None, reuse_buffers: bool = False):
+        """With `reuse_buffers`, every frame's arrays live in the same buffers
+        (the next render overwrites them): for loops that consume a frame
+        before rendering the next one. It saves a fresh 14 MB per 1600x900
+        frame, whose page faults cost about as much as the rendering."""
+        self.camera = camera if isinstance(camera, Camera) else Camera(camera)
+        self.reuse_buffers = reuse_buffers
+        self._out = None
+        H, W = self.camera.height, self.camera.width
+        self._ids = np.empty((H, W), np.int32)
+        self._invz = np.empty((H, W), np.float32)
+        self._stamp = np.zeros((H, W), np.int16)
+        t = np.linspace(0.0, 1.0, H)[:, None] ** 0.7
+        self._sky = ((1 - t) * SKY_TOP + t * SKY_HORIZON).astype(np.uint8)
+
+    def _outputs(self):
+        if self.reuse_buffers and self._out is not None:
+            return self._out
+        H, W = self.camera.height, self.camera.width
+        out = (np.empty((H, W, 3), np.uint8), np.empty((H, W), np.float32),
+               np.empty((H, W), np.bool_), np.empty((H, W), np.int16))
+        if self.reuse_buffers:
+            self._out = out
+        return out
+
+    def render(self, scene: Scene, ego: tuple[float, float, float], movers: list[Mover] = (),
+               speed: float = 0.0) -> Frame:
+        cam = self.camera
+        K = cam.K
+        x, y, h = ego
+        pose = cam.pose(x, y, h)
+        geo = static_geometry(scene)
+        if movers:
+            parts = [_mesh_part(landmark_mesh(m.category, m.color), m.x, m.y, m.heading, -1,
+                                MOVER_INSTANCE_BASE + j) for j, m in enumerate(movers)]
+            dyn = _flatten(parts)
+            verts = np.concatenate([geo.verts, dyn.verts])
+            fptr = np.concatenate([geo.fptr[:-1], dyn.fptr + geo.fptr[-1]]).astype(np.int32)
+            fflags = np.concatenate([geo.fflags, dyn.fflags])
+            fobj = np.concatenate([geo.fobj, dyn.fobj])
+            colors = np.concatenate([geo.colors, dyn.colors])
+            inst = np.concatenate([geo.inst, dyn.inst])
+            roadf = np.concatenate([geo.road, dyn.road])
+        else:
+            verts, fptr, fflags, fobj = geo.verts, geo.fptr, geo.fflags, geo.fobj
+            colors, inst, roadf = geo.colors, geo.inst, geo.road
+        scolor, sinst, sroad, fsurf = _surfaces(colors, inst, roadf) if movers else geo.surfaces()
+        n_obj = len(scene.landmarks)
+        amodal = np.zeros(max(n_obj, 1), np.int64)
+        bbox = np.empty((max(n_obj, 1), 4))
+        bbox[:, :2] = np.inf
+        bbox[:, 2:] = -np.inf
+        R = np.ascontiguousarray(pose.R)
+        C = np.ascontiguousarray(pose.C)
+        raster.init_background(R, C, K.fx, K.fy, K.cy, self._ids, self._invz)
+        if n_obj:
+            self._stamp.fill(0)
+        raster.render_faces(verts, fptr, fsurf, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
+                            self._ids, self._invz, self._stamp, amodal, bbox)
+        rgb, depth, road, instance = self._outputs()
+        counts = np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64)
+        raster.resolve(self._ids, self._invz, scolor, sinst, sroad, self._sky, rgb, depth, road, instance, counts)
+
+        landmarks = [self._landmark_view(lm, bbox[lm.index], int(amodal[lm.index]), int(counts[lm.instance_id]),
+                                         pose) for lm in scene.landmarks]
+        lm_by_id = {v.id: v for v in landmarks}
+        regions = [self._region_view(r, pose, road, lm_by_id[r.landmark_id]) for r in scene.regions]
+        return Frame(rgb, depth, road, instance, landmarks, regions, K, pose, (x, y, h))
+
+    def _landmark_view(self, lm, box, amodal_px, visible_px, pose) -> LandmarkView:
+        W, H = self.camera.width, self.camera.height
+        if np.isfinite(box).all() and box[2] > box[0] and box[3] > box[1]:
+            area = (box[2] - box[0]) * (box[3] - box[1])
+            ix = max(0.0, min(box[2], W) - max(box[0], 0.0))
+            iy = max(0.0, min(box[3], H) - max(box[1], 0.0))
+            frac_in = float(ix * iy / area)
+            box2d = [float(v) for v in box]
+        else:
+            frac_in, box2d = 0.0, None
+        frac_vis = float(visible_px / amodal_px) if amodal_px > 0 else 0.0
+        dist = float(np.hypot(lm.x - pose.C[0], lm.y - pose.C[1]))
+        return LandmarkView(lm.id, lm.category, lm.color, lm.side, lm.place, lm.instance_id, lm.box3d(), box2d,
+                            frac_in, min(frac_vis, 1.0), visible_px, dist)
+
+    def _region_view(self, region, pose, road, lm_view: LandmarkView) -> RegionView:
+        K = self.camera.K
+        world = np.column_stack([region.polygon, np.zeros(len(region.polygon))])
+        poly = raster.clip_project(np.ascontiguousarray(world), np.ascontiguousarray(pose.R),
+                                   np.ascontiguousarray(pose.C), K.fx, K.fy, K.cx, K.cy, NEAR_M)
+        amodal = np.zeros(road.shape, np.bool_)
+        visible = np.zeros(road.shape, np.bool_)
+        vis_px = int(raster.fill_region(poly, road, amodal, visible)) if len(poly) >= 3 else 0
+        present = (lm_view.fraction_in_image >= PRESENT_BOX_FRACTION
+                   and vis_px >= PRESENT_MASK_FRACTION * road.size)
+        c = region.center
+        dist = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
+        return RegionView(region.index, region.relation, region.landmark_id, region.polygon, poly, amodal,
+                          visible, vis_px, present, dist)
