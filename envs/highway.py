@@ -1,0 +1,179 @@
+"""highway-env worlds populated from a Scene: roads, the ego (kinematic
+bicycle, continuous actions), parked landmarks as obstacles, traffic.
+
+`CurbsideWorld` subclasses highway-env's AbstractEnv; `ParkingWorld` subclasses
+its ParkingEnv (rows of bays, an aisle), replacing the road with the scene's
+bays and keeping highway-env's goal marker (never drawn by our camera).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.parking_env import ParkingEnv
+from highway_env.road.lane import LineType, StraightLane
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.graphics import VehicleGraphics
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark, Obstacle
+
+from envs.families import curbside as cb
+from envs.families import parking as pk
+from envs.scene import Scene
+from envs.vocab import COLOR_RGB
+
+EGO_COLOR = (50, 200, 0)
+LANDMARK_TOPDOWN = (120, 120, 120)
+
+_BASE_CONFIG = {
+    "observation": {"type": "Kinematics"},
+    "action": {"type": "ContinuousAction"},
+    "simulation_frequency": 15,
+    "policy_frequency": 5,
+    "duration": 10_000,
+    "screen_width": 800,
+    "screen_height": 300,
+    "centering_position": [0.3, 0.5],
+    "scaling": 6.0,
+    "offscreen_rendering": True,
+}
+
+
+def _obstacles(world: AbstractEnv, scene: Scene) -> None:
+    """Every landmark becomes a solid highway-env obstacle of its footprint,
+    coloured explicitly (a crashed object would otherwise turn red)."""
+    for lm in scene.landmarks:
+        ob = Obstacle(world.road, [lm.x, lm.y], heading=lm.heading)
+        ob.LENGTH, ob.WIDTH = lm.length, lm.width
+        ob.diagonal = math.hypot(lm.length, lm.width)
+        ob.color = COLOR_RGB.get(lm.color, LANDMARK_TOPDOWN) if lm.color else LANDMARK_TOPDOWN
+        ob.landmark_id = lm.id
+        world.road.objects.append(ob)
+
+
+def _ego(world: AbstractEnv, scene: Scene, speed: float) -> Vehicle:
+    x, y, h = scene.ego_start
+    ego = world.action_type.vehicle_class(world.road, [x, y], h, speed)
+    ego.color = EGO_COLOR
+    world.road.vehicles.append(ego)
+    world.controlled_vehicles = [ego]
+    return ego
+
+
+class _SceneWorld:
+    """Mixin: a world built from `self.scene`; termination is the harness's job."""
+
+    scene: Scene
+    rng: np.random.Generator
+
+    def __init__(self, scene: Scene, rng: np.random.Generator, render_mode: str | None = None):
+        self.scene = scene
+        self.rng = rng
+        super().__init__(None, render_mode)
+
+    def set_scene(self, scene: Scene, rng: np.random.Generator) -> None:
+        """Use another scene from the next reset on."""
+        self.scene = scene
+        self.rng = rng
+
+    def _reward(self, action) -> float:
+        return 0.0
+
+    def _is_terminated(self) -> bool:
+        return bool(self.vehicle.crashed)
+
+    def _is_truncated(self) -> bool:
+        return False
+
+
+class CurbsideWorld(_SceneWorld, AbstractEnv):
+    @classmethod
+    def default_config(cls) -> dict:
+        cfg = super().default_config()
+        cfg.update(_BASE_CONFIG)
+        return cfg
+
+    def _reset(self) -> None:
+        net = RoadNetwork()
+        c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+        L0, L1 = cb.X_MIN, cb.X_MAX
+        w = cb.LANE_W
+        pw = cb.PARK_W
+        net.add_lane("a", "b", StraightLane([L0, w / 2], [L1, w / 2], width=w, line_types=(s, c), speed_limit=13.9))
+        net.add_lane("b", "a", StraightLane([L1, -w / 2], [L0, -w / 2], width=w, line_types=(s, c), speed_limit=13.9))
+        yp = cb.PARK_IN + pw / 2
+        net.add_lane("p", "q", StraightLane([L0, yp], [L1, yp], width=pw, line_types=(c, c), speed_limit=5.0))
+        net.add_lane("q", "p", StraightLane([L1, -yp], [L0, -yp], width=pw, line_types=(c, c), speed_limit=5.0))
+        self.road = Road(network=net, np_random=self.np_random, record_history=False)
+        spec = self.scene.spec
+        ego = _ego(self, self.scene, spec.ego.speed_mps)
+        _obstacles(self, self.scene)
+        self._traffic(ego, spec.traffic.count, spec.traffic.speed_mps)
+
+    def _traffic(self, ego: Vehicle, count: int, speed: float) -> None:
+        """Moving vehicles: ahead in the ego lane and oncoming, spaced out."""
+        for j in range(count):
+            oncoming = j % 2 == 0 or j >= 4
+            if oncoming:
+                x = ego.position[0] + 40.0 + 30.0 * (j // 2) + float(self.rng.uniform(0, 15))
+                v = IDMVehicle(self.road, [x, -cb.LANE_W / 2], math.pi, speed,
+                               target_lane_index=("b", "a", 0), target_speed=speed, enable_lane_change=False)
+            else:
+                x = ego.position[0] + 25.0 + 35.0 * (j // 2) + float(self.rng.uniform(0, 10))
+                v = IDMVehicle(self.road, [x, cb.LANE_W / 2], 0.0, speed,
+                               target_lane_index=("a", "b", 0), target_speed=speed, enable_lane_change=False)
+            v.color = COLOR_RGB["silver"]
+            v.traffic_color = ("silver", "white", "black", "blue")[j % 4]
+            self.road.vehicles.append(v)
+
+
+class ParkingWorld(_SceneWorld, ParkingEnv):
+    @classmethod
+    def default_config(cls) -> dict:
+        cfg = super().default_config()
+        cfg.update(_BASE_CONFIG)
+        cfg.update({"observation": {"type": "KinematicsGoal", "features": ["x", "y", "vx", "vy", "cos_h", "sin_h"],
+                                    "scales": [100, 100, 5, 5, 1, 1], "normalize": False},
+                    "add_walls": False, "vehicles_count": 0, "centering_position": [0.3, 0.5]})
+        return cfg
+
+    def _reward(self, action) -> float:
+        return 0.0
+
+    def _is_terminated(self) -> bool:
+        return bool(self.vehicle.crashed)
+
+    def _is_truncated(self) -> bool:
+        return False
+
+    def _create_road(self, spots: int = pk.N_SPOTS) -> None:
+        net = RoadNetwork()
+        lt = (LineType.CONTINUOUS, LineType.CONTINUOUS)
+        for i in range(pk.N_SPOTS):
+            x = pk.X0 + (i + 0.5) * pk.SPOT_W
+            y0, y1 = pk.AISLE_HALF, pk.AISLE_HALF + pk.SPOT_D
+            net.add_lane("a", "b", StraightLane([x, y0], [x, y1], width=pk.SPOT_W, line_types=lt))
+            net.add_lane("b", "c", StraightLane([x, -y0], [x, -y1], width=pk.SPOT_W, line_types=lt))
+        net.add_lane("s", "e", StraightLane([pk.X_MIN, 0.0], [pk.X_MAX, 0.0], width=2 * pk.AISLE_HALF,
+                                             line_types=(LineType.NONE, LineType.NONE)))
+        self.road = Road(network=net, np_random=self.np_random, record_history=False)
+
+    def _create_vehicles(self) -> None:
+        spec = self.scene.spec
+        ego = _ego(self, self.scene, spec.ego.speed_mps)
+        # highway-env's parking observation needs a goal; put it on the first
+        # target region (or far away). Our camera never draws it.
+        if self.scene.regions:
+            c = self.scene.regions[0].center
+            lane = self.road.network.get_closest_lane_index(np.array(c), 0.0)
+            heading = self.road.network.get_lane(lane).heading
+            ego.goal = Landmark(self.road, [float(c[0]), float(c[1])], heading=heading)
+        else:
+            ego.goal = Landmark(self.road, [pk.X_MAX + 100.0, 0.0], heading=0.0)
+        self.road.objects.append(ego.goal)
+        _obstacles(self, self.scene)
+
+
+WORLDS = {"curbside": CurbsideWorld, "parking": ParkingWorld}

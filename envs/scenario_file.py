@@ -1,0 +1,282 @@
+"""Loading and validating scenario files (design section 4, a contract).
+
+A scenario file is YAML (`.yaml`/`.yml`) or JSON (`.json`; any other suffix is
+read as YAML) whose top level is a mapping with `scenarios:` (a list of
+scripted scenarios) and/or `generate:` (a mapping, or a list of mappings, each a
+procedural suite). A bad file is rejected as a whole, before anything runs,
+with a one-line `ConfigError`:
+
+    <file>: <field path>: <what is wrong>; allowed: ...
+
+Every scripted scenario is laid out once at load time by its family's
+`build_scene`, so off-road, overlapping, occupied and dangling targets are
+caught here too.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+from envs.config import ConfigError, at, from_dict
+from envs.families import FAMILY_MODULES, family_module
+from envs.spec import GenerateSpec, ScenarioSpec
+
+TOP_LEVEL_KEYS = ("scenarios", "generate")
+MAX_INSTRUCTION_CHARS = 500
+SAMPLE_TYPES = ("no-target", "single-target", "multi-target")
+_MAX_MESSAGE_CHARS = 1000
+
+
+@dataclass(frozen=True)
+class ScenarioFile:
+    """A validated scenario file: scripted scenarios and procedural blocks."""
+
+    path: str
+    scenarios: tuple[ScenarioSpec, ...] = ()
+    generate: tuple[GenerateSpec, ...] = ()
+
+
+# ----------------------------------------------------------------- messages
+
+def _one_line(text: str) -> str:
+    text = re.sub(r"\s*[\r\n]+\s*", " ", str(text)).strip()
+    if len(text) > _MAX_MESSAGE_CHARS:
+        text = text[:_MAX_MESSAGE_CHARS - 3] + "..."
+    return text
+
+
+def _error(path: str, message: str, source: str) -> ConfigError:
+    return ConfigError(_one_line(path), _one_line(message), source)
+
+
+def _sourced(exc: ConfigError, source: str) -> ConfigError:
+    """`exc` re-issued with the file name and a one-line text."""
+    return ConfigError(_one_line(exc.path or ""), _one_line(exc.message), source)
+
+
+# ------------------------------------------------------------------ parsing
+
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """Safe YAML loader; duplicate keys are found on the node tree first."""
+
+
+def _yaml_duplicate(node: yaml.Node, path: str) -> tuple[str, str] | None:
+    """(field path, message) of the first duplicate mapping key under `node`."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[tuple[str, str], int] = {}
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                ident = (key.tag, key.value)
+                line = key.start_mark.line + 1
+                if ident in seen:
+                    return (at(path, key.value),
+                            f"duplicate key {key.value!r} (lines {seen[ident]} and {line}); "
+                            "each key may appear once")
+                seen[ident] = line
+                found = _yaml_duplicate(value, at(path, key.value))
+            else:
+                found = _yaml_duplicate(value, path)
+            if found:
+                return found
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            found = _yaml_duplicate(item, f"{path}[{i}]")
+            if found:
+                return found
+    return None
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        dup = _yaml_duplicate(node, "")
+        if dup:
+            raise _error(dup[0], dup[1], source)
+        return loader.construct_document(node)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        what = exc.problem or exc.context or "bad YAML"
+        if mark is not None:
+            raise _error(f"line {mark.line + 1}", f"YAML syntax error: {what} (column {mark.column + 1})",
+                         source) from None
+        raise _error("", f"YAML syntax error: {what}", source) from None
+    except yaml.YAMLError as exc:
+        raise _error("", f"YAML syntax error: {exc}", source) from None
+    finally:
+        loader.dispose()
+
+
+class _DuplicateKeys(dict):
+    duplicate: str = ""
+
+
+def _json_object(pairs: list[tuple[str, Any]]) -> dict:
+    out: dict = {}
+    dup = ""
+    for key, value in pairs:
+        if key in out and not dup:
+            dup = key
+        out[key] = value
+    if dup:
+        marked = _DuplicateKeys(out)
+        marked.duplicate = dup
+        return marked
+    return out
+
+
+def _json_duplicate(data: Any, path: str) -> str | None:
+    if isinstance(data, dict):
+        if isinstance(data, _DuplicateKeys):
+            return at(path, data.duplicate)
+        for key, value in data.items():
+            found = _json_duplicate(value, at(path, str(key)))
+            if found:
+                return found
+    elif isinstance(data, list):
+        for i, item in enumerate(data):
+            found = _json_duplicate(item, f"{path}[{i}]")
+            if found:
+                return found
+    return None
+
+
+def _parse_json(text: str, source: str) -> Any:
+    try:
+        data = json.loads(text, object_pairs_hook=_json_object)
+    except json.JSONDecodeError as exc:
+        raise _error(f"line {exc.lineno}", f"JSON syntax error: {exc.msg} (column {exc.colno})", source) from None
+    dup = _json_duplicate(data, "")
+    if dup:
+        raise _error(dup, "duplicate key; each key may appear once", source)
+    return data
+
+
+def _read(path: str | os.PathLike) -> tuple[Any, str]:
+    source = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise _error("", "cannot read the file: no such file", source) from None
+    except IsADirectoryError:
+        raise _error("", "cannot read the file: it is a directory", source) from None
+    except OSError as exc:
+        raise _error("", f"cannot read the file: {exc.strerror or exc}", source) from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise _error("", f"cannot read the file: not UTF-8 text (byte {exc.start})", source) from None
+    if Path(path).suffix.lower() == ".json":
+        return _parse_json(text, source), source
+    return _parse_yaml(text, source), source
+
+
+# --------------------------------------------------------------- validation
+
+def _scenario(index: int, item: Any) -> ScenarioSpec:
+    path = f"scenarios[{index}]"
+    spec = from_dict(ScenarioSpec, item, path)
+    text = spec.instruction.strip()
+    if not text:
+        raise ConfigError(at(path, "instruction"),
+                          f"{spec.instruction!r} is empty; a scripted scenario needs an instruction "
+                          f"(1 to {MAX_INSTRUCTION_CHARS} characters)")
+    if len(spec.instruction) > MAX_INSTRUCTION_CHARS:
+        raise ConfigError(at(path, "instruction"),
+                          f"is {len(spec.instruction)} characters long; allowed: 1 to {MAX_INSTRUCTION_CHARS}")
+    if spec.type is not None:
+        n = len(spec.targets)
+        expected = SAMPLE_TYPES[min(n, 2)]
+        if spec.type != expected:
+            raise ConfigError(at(path, "type"),
+                              f"{spec.type!r} does not match {n} target{'s' if n != 1 else ''}; allowed: {expected}")
+    if spec.family not in FAMILY_MODULES:  # spec validation already names the vocabulary
+        raise ConfigError(at(path, "family"), f"{spec.family!r} is not allowed; allowed: {', '.join(FAMILY_MODULES)}")
+    family_module(spec.family).build_scene(spec, path)  # LayoutError (a ConfigError) if it cannot be laid out
+    return spec
+
+
+def _generate_blocks(value: Any) -> tuple[GenerateSpec, ...]:
+    if isinstance(value, Mapping):
+        return (from_dict(GenerateSpec, value, "generate"),)
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError("generate", "is an empty list; allowed: a mapping or a non-empty list of mappings")
+        blocks = []
+        for i, item in enumerate(value):
+            if not isinstance(item, Mapping):
+                raise ConfigError(f"generate[{i}]", f"expected a mapping, got {item!r}")
+            blocks.append(from_dict(GenerateSpec, item, f"generate[{i}]"))
+        return tuple(blocks)
+    raise ConfigError("generate", f"expected a mapping or a list of mappings, got {value!r}")
+
+
+def _parse(data: Any) -> tuple[tuple[ScenarioSpec, ...], tuple[GenerateSpec, ...]]:
+    if not isinstance(data, Mapping):
+        what = "an empty file" if data is None else repr(data)
+        raise ConfigError("", f"expected a mapping with scenarios and/or generate, got {what}; "
+                              f"allowed: {', '.join(TOP_LEVEL_KEYS)}")
+    for key in data:
+        if key not in TOP_LEVEL_KEYS:
+            raise ConfigError(str(key), f"unknown field; allowed: {', '.join(TOP_LEVEL_KEYS)}")
+    if not any(k in data for k in TOP_LEVEL_KEYS):
+        raise ConfigError("", f"the file defines nothing; allowed: {', '.join(TOP_LEVEL_KEYS)}")
+
+    scenarios: list[ScenarioSpec] = []
+    if "scenarios" in data:
+        items = data["scenarios"]
+        if not isinstance(items, list):
+            raise ConfigError("scenarios", f"expected a list of scenarios, got {items!r}")
+        first_seen: dict[str, int] = {}
+        for i, item in enumerate(items):
+            if isinstance(item, Mapping) and isinstance(item.get("id"), str) and item["id"] in first_seen:
+                raise ConfigError(f"scenarios[{i}].id",
+                                  f"duplicate id {item['id']!r} (also scenarios[{first_seen[item['id']]}]); "
+                                  "ids must be unique within the file")
+            spec = _scenario(i, item)
+            first_seen[spec.id] = i
+            scenarios.append(spec)
+
+    generate = _generate_blocks(data["generate"]) if "generate" in data else ()
+    if not scenarios and not generate:
+        raise ConfigError("scenarios", "is empty and there is no generate block; the file defines nothing to run")
+    return tuple(scenarios), generate
+
+
+def parse_scenario_dict(data: Any, source: str = "<dict>") -> ScenarioFile:
+    """Validate already-parsed file contents (same checks as `load_scenario_file`)."""
+    try:
+        scenarios, generate = _parse(data)
+    except ConfigError as exc:
+        raise _sourced(exc, source) from None
+    return ScenarioFile(source, scenarios, generate)
+
+
+def load_scenario_file(path: str | os.PathLike) -> ScenarioFile:
+    """Read, parse and validate one scenario file; raise a one-line ConfigError if bad."""
+    data, source = _read(path)
+    return parse_scenario_dict(data, source)
+
+
+def load_scenario_files(paths: Iterable[str | os.PathLike]) -> list[ScenarioFile]:
+    """Load several files; the first bad one raises."""
+    return [load_scenario_file(p) for p in paths]
+
+
+def validate_files(paths: Iterable[str | os.PathLike]) -> list[str]:
+    """One error line per bad file (empty if every file is good). For `sim-eval validate`."""
+    errors = []
+    for p in paths:
+        try:
+            load_scenario_file(p)
+        except ConfigError as exc:
+            errors.append(_one_line(str(exc)))
+    return errors

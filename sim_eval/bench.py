@@ -1,0 +1,81 @@
+"""Benchmarks (`sim-eval bench ...`): speed figures measured, not asserted."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from envs.config import from_dict
+from envs.families import family_module
+from envs.highway import WORLDS
+from envs.gym_env import movers_of
+from envs.render import Renderer
+from envs.spec import CameraSpec, ScenarioSpec
+
+STANDARD_CURBSIDE = {
+    "id": "bench-curbside", "family": "curbside", "seed": 1,
+    "traffic": {"count": 3, "speed_mps": 9.0},
+    "landmarks": [
+        {"id": "a", "category": "car", "color": "red", "side": "right", "s_m": 35},
+        {"id": "b", "category": "pedestrian", "color": "blue", "side": "left", "s_m": 28},
+        {"id": "c", "category": "truck", "color": "white", "side": "right", "s_m": 60},
+        {"id": "d", "category": "bus", "color": "yellow", "side": "left", "s_m": 50},
+        {"id": "e", "category": "van", "color": "green", "side": "right", "s_m": 15},
+        {"id": "f", "category": "cyclist", "color": "black", "side": "right", "s_m": 80},
+        {"id": "g", "category": "cone", "side": "left", "s_m": 20},
+        {"id": "h", "category": "car", "color": "silver", "side": "left", "s_m": 75},
+    ],
+    "instruction": "Park behind the red car on the right.",
+    "targets": [{"relation": "behind", "landmark": "a"}, {"relation": "right_of", "landmark": "b"}],
+}
+
+
+def _single_thread() -> None:
+    import cv2
+    cv2.setNumThreads(1)
+
+
+def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
+    """Frames/s of our renderer (every GT buffer) at 640x360 and 1600x900 and of
+    highway-env's own top-down rgb_array render, on one scene in one run."""
+    _single_thread()
+    out: dict = {"frames": frames}
+    spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
+    scene = family_module("curbside").build_scene(spec)
+    world = WORLDS["curbside"](scene, np.random.default_rng(0), render_mode="rgb_array")
+    world.reset(seed=0)
+    states = []
+    step_ms = []
+    for _ in range(frames):
+        t = time.perf_counter()
+        world.step(np.array([0.05, 0.0]))
+        step_ms.append((time.perf_counter() - t) * 1000)
+        v = world.vehicle
+        states.append(((float(v.position[0]), float(v.position[1]), float(v.heading)), movers_of(world)))
+    out["env_step_ms"] = float(np.median(step_ms))
+    for (w, h) in ((640, 360), (1600, 900)):
+        cam = from_dict(CameraSpec, {"width": w, "height": h})
+        for reuse in (True, False):
+            r = Renderer(cam, reuse_buffers=reuse)
+            r.render(scene, *states[0])  # compile / warm up
+            t = time.perf_counter()
+            for ego, movers in states:
+                frame = r.render(scene, ego, movers)
+                frame.gt_mask  # the union mask too
+            fps = frames / (time.perf_counter() - t)
+            key = f"render_fps_{w}x{h}" + ("" if reuse else "_fresh_buffers")
+            out[key] = round(fps, 1)
+    n_td = min(frames, 100)
+    for (w, h) in ((640, 360), (1600, 900)):
+        world.close()
+        world.config.update({"screen_width": w, "screen_height": h})
+        world.render()
+        t = time.perf_counter()
+        for _ in range(n_td):
+            world.render()
+        out[f"topdown_fps_{w}x{h}"] = round(n_td / (time.perf_counter() - t), 1)
+    world.close()
+    out["topdown_fps"] = out["topdown_fps_1600x900"]
+    out["faster_than_topdown"] = (out["render_fps_1600x900"] > out["topdown_fps_1600x900"]
+                                  and out["render_fps_640x360"] > out["topdown_fps_640x360"])
+    return out
