@@ -14,8 +14,8 @@ from envs.vocab import COLORS
 
 CURB_CATEGORIES = ("car", "van", "truck", "bus", "pedestrian", "cyclist", "cone")
 CURB_WEIGHTS = np.array([0.30, 0.10, 0.08, 0.06, 0.22, 0.12, 0.12])
-PARK_CATEGORIES = ("car", "van", "truck", "pedestrian", "cone")
-PARK_WEIGHTS = np.array([0.62, 0.15, 0.05, 0.1, 0.08])
+PARK_CATEGORIES = ("car", "van", "pedestrian", "cyclist", "cone")
+PARK_WEIGHTS = np.array([0.62, 0.15, 0.1, 0.05, 0.08])
 
 
 def _choice(rng: np.random.Generator, items, weights=None):

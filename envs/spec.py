@@ -78,7 +78,7 @@ class LandmarkSpec:
         _choice(path, "color", self.color, COLORS)
         _choice(path, "side", self.side, SIDES)
         _choice(path, "place", self.place, PLACES)
-        check_range(path, "s_m", self.s_m, -20.0, 500.0)
+        check_range(path, "s_m", self.s_m, -100.0, 1000.0)  # absurd; families check the road
         if not self.id:
             raise ConfigError(f"{path}.id", "must be a non-empty string")
 

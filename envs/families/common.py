@@ -27,8 +27,11 @@ def check_landmarks(spec: ScenarioSpec, placed: list[PlacedLandmark], path: str)
 
 def check_region(region: np.ndarray, scene_landmarks: list[PlacedLandmark], target_path: str,
                  relation: str, landmark_id: str) -> None:
+    """A region must keep clear of every landmark; of its own reference landmark
+    (which it borders by construction) it only must not overlap."""
     for lm in scene_landmarks:
-        if polygons_overlap(region, lm.footprint(), margin=REGION_CLEARANCE_M):
+        margin = 0.0 if lm.id == landmark_id else REGION_CLEARANCE_M
+        if polygons_overlap(region, lm.footprint(), margin=margin):
             raise LayoutError(
                 target_path,
                 f"region {relation} {landmark_id!r} is occupied by landmark {lm.id!r}; "

@@ -31,7 +31,7 @@ ASPHALT = (78, 79, 82)
 LINE = (225, 225, 220)
 VERGE = (104, 116, 86)
 WALL = (150, 150, 146)
-ALLOWED_CATEGORIES = ("car", "van", "truck", "pedestrian", "cyclist", "cone")
+ALLOWED_CATEGORIES = ("car", "van", "pedestrian", "cyclist", "cone")  # trucks and buses do not fit a bay
 
 
 def bay_rect(row: int, index: int) -> np.ndarray:

@@ -1,0 +1,54 @@
+import json
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from sim_eval.cli import main
+
+EXAMPLES = "envs/scenarios/examples.yaml"
+
+
+def test_validate_ok_and_bad(tmp_path, capsys):
+    assert main(["validate", EXAMPLES]) == 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenarios:\n  - id: a\n    family: curbside\n    instruction: x\n"
+                   "    landmarks: [{id: a, category: car, color: pink, side: right, s_m: 20}]\n")
+    assert main(["validate", EXAMPLES, str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scenarios[0].landmarks[0].color" in err[0] and "'pink'" in err[0]
+
+
+def test_render_writes_png_with_overlay_and_topdown(tmp_path):
+    out = tmp_path / "f.png"
+    assert main(["render", EXAMPLES, "--id", "curb-behind-red-car", "--out", str(out), "--overlay",
+                 "--topdown"]) == 0
+    img = cv2.imread(str(out))
+    assert img.shape[0] == 900 and img.shape[1] > 1600
+
+
+@pytest.mark.parametrize("args, text", [
+    (["render", EXAMPLES, "--id", "nope", "--out", "x.png"], "no scenario with id 'nope'"),
+    (["render", EXAMPLES, "--id", "curb-behind-red-car", "--out", "/nonexistent/dir/x.png"], "does not exist"),
+    (["render", "missing.yaml", "--id", "a", "--out", "x.png"], "missing.yaml"),
+    (["bench", "render", "--frames", "0"], "--frames 0"),
+])
+def test_user_errors_are_one_line_exit_2(args, text, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and text in err[0]
+
+
+def test_cli_bad_flag_is_one_line_without_traceback():
+    p = subprocess.run([sys.executable, "-m", "sim_eval.cli", "bench", "render", "--frames", "many"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+
+
+def test_bench_render_json(capsys):
+    assert main(["bench", "render", "--frames", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in ("render_fps_640x360", "render_fps_1600x900", "topdown_fps", "env_step_ms"):
+        assert out[k] > 0
