@@ -1,0 +1,367 @@
+"""The goal controller: turns predicted polygons into continuous driving
+actions (design section 8).
+
+Each grounding step, every predicted polygon is back-projected to the flat
+ground (camera height and pitch known) giving a ground polygon; its centroid
+and principal axis are one goal measurement. Measurements are fused over frames
+into goal hypotheses weighted by 1/range^2 (back-projection error grows with
+the square of the distance), the nearest confident hypothesis ahead is pursued,
+and it is latched once close (or once it leaves the view). The car keeps its
+lane until it is near, then follows a planned path into the region: an S-curve
+for regions along the road, a straight-arc-straight turn for bays across it,
+with a speed profile that stops at the goal. With no target it keeps its lane
+at cruise speed and never stops (a decline). Actions are highway-env
+ContinuousAction values in [-1, 1].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from envs.camera import Camera
+from envs.spec import CameraSpec
+
+ACCEL_RANGE = 5.0              # highway-env ContinuousAction: [-5, 5] m/s^2
+STEER_RANGE = math.pi / 4      # [-pi/4, pi/4]
+WHEELBASE = 5.0                # highway-env Vehicle.LENGTH used by its bicycle model
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    cruise_speed_mps: float = 7.0
+    approach_speed_mps: float = 3.0
+    decel_mps2: float = 1.6
+    latch_distance_m: float = 7.0
+    merge_length_m: float = 10.0
+    wide_merge_length_m: float = 16.0   # lateral moves over 4 m (crossing a lane)
+    turn_radius_m: float = 6.5          # bays across the road
+    stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
+    max_range_m: float = 70.0           # ignore measurements beyond
+    fuse_radius_m: float = 4.0
+    min_weight: float = 1.0 / 60.0 ** 2  # one measurement at 60 m
+    confirm_frames: int = 1
+    decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
+    weak_hits: int = 2                  # a goal seen this often or less is weak
+    keep_distance_m: float = 25.0       # a goal this close that vanishes is latched, not dropped
+    lookahead_m: float = 4.0
+    stop_hold_s: float = 0.6
+
+
+@dataclass
+class GoalHypothesis:
+    xy: np.ndarray
+    axis_angle: float      # principal axis of the region, radians (mod pi)
+    weight: float
+    hits: int = 1
+    last_range: float = 0.0
+
+    def update(self, xy: np.ndarray, angle: float, w: float, rng: float) -> None:
+        tot = self.weight + w
+        self.xy = (self.weight * self.xy + w * xy) / tot
+        # average axis angles mod pi via doubled angles
+        a = self.weight * np.exp(2j * self.axis_angle) + w * np.exp(2j * angle)
+        self.axis_angle = float(np.angle(a) / 2)
+        self.weight = tot
+        self.hits += 1
+        self.last_range = rng
+
+
+def ground_polygon(camera: Camera, pose, poly_px: np.ndarray, max_range: float) -> np.ndarray | None:
+    """Back-project an image polygon onto the ground; None if it is unusable."""
+    poly = np.asarray(poly_px, dtype=np.float64)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all():
+        return None
+    g = camera.backproject_ground(pose, poly)
+    ok = np.isfinite(g).all(axis=1)
+    if ok.sum() < 3:
+        return None
+    g = g[ok]
+    r = np.hypot(g[:, 0] - pose.C[0], g[:, 1] - pose.C[1])
+    if r.min() > max_range:
+        return None
+    # clamp far vertices (near the horizon) to the max range along their ray
+    far = r > max_range
+    if far.any():
+        d = g[far] - pose.C[:2]
+        g[far] = pose.C[:2] + d * (max_range / r[far])[:, None]
+    return g
+
+
+def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Area centroid, principal-axis angle and area of a ground polygon."""
+    x, y = g[:, 0], g[:, 1]
+    xs, ys = np.roll(x, -1), np.roll(y, -1)
+    cross = x * ys - xs * y
+    area = cross.sum() / 2
+    if abs(area) < 1e-6:
+        c = g.mean(0)
+        d = g - c
+    else:
+        cx = ((x + xs) * cross).sum() / (6 * area)
+        cy = ((y + ys) * cross).sum() / (6 * area)
+        c = np.array([cx, cy])
+        d = g - c
+    cov = d.T @ d
+    w, v = np.linalg.eigh(cov)
+    major = v[:, int(np.argmax(w))]
+    return c, float(math.atan2(major[1], major[0])), abs(float(area))
+
+
+@dataclass
+class ControllerState:
+    hypotheses: list[GoalHypothesis] = field(default_factory=list)
+    goal: GoalHypothesis | None = None
+    latched: bool = False
+    no_target_streak: int = 0
+    path: np.ndarray | None = None       # (N, 2) polyline to the goal
+    stop_xy: np.ndarray | None = None    # where on the path the car stops
+    stopped_for: float = 0.0
+    arrived: bool = False
+    lane_y: float = 0.0
+    road_heading: float = 0.0
+
+
+class GoalController:
+    """Stateful controller; call `reset` per episode, `observe` per grounding
+    step, `act` per control step."""
+
+    def __init__(self, camera_spec: CameraSpec, config: ControllerConfig | None = None, dt: float = 0.2):
+        self.camera = Camera(camera_spec)
+        self.cfg = config or ControllerConfig()
+        self.dt = dt
+        self.state = ControllerState()
+
+    def reset(self, lane_y: float, road_heading: float = 0.0) -> None:
+        self.state = ControllerState(lane_y=lane_y, road_heading=road_heading)
+
+    # -- perception -> goal ---------------------------------------------
+    def observe(self, ego: tuple[float, float, float], exists: bool, polygons: list[np.ndarray]) -> None:
+        st, cfg = self.state, self.cfg
+        if st.latched:
+            return
+        x, y, h = ego
+        pose = self.camera.pose(x, y, h)
+        meas = []
+        if exists:
+            for p in polygons:
+                g = ground_polygon(self.camera, pose, p, cfg.max_range_m)
+                if g is None:
+                    continue
+                c, ang, area = polygon_centroid_axis(g)
+                if area < 0.5:
+                    continue
+                rng = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
+                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng))
+        if not meas:
+            st.no_target_streak += 1
+            goal = st.goal
+            if goal is not None:
+                dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
+                if dist < cfg.keep_distance_m:
+                    st.latched = True          # close and out of view / occluded: commit
+                elif st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits:
+                    st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
+            return
+        st.no_target_streak = 0
+        for c, ang, w, rng in meas:
+            best = None
+            for hyp in st.hypotheses:
+                d = float(np.hypot(*(hyp.xy - c)))
+                if d < cfg.fuse_radius_m and (best is None or d < best[0]):
+                    best = (d, hyp)
+            if best is None:
+                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng))
+            else:
+                best[1].update(np.asarray(c, float), ang, w, rng)
+        self._choose_goal(ego)
+
+    def _choose_goal(self, ego) -> None:
+        st, cfg = self.state, self.cfg
+        x, y, h = ego
+        fwd = np.array([math.cos(h), math.sin(h)])
+        ahead = [hy for hy in st.hypotheses
+                 if hy.weight >= cfg.min_weight and hy.hits >= cfg.confirm_frames
+                 and float((hy.xy - np.array([x, y])) @ fwd) > 1.0]
+        if not ahead:
+            return
+        goal = min(ahead, key=lambda hy: float((hy.xy - np.array([x, y])) @ fwd))
+        st.goal = goal
+        st.path, st.stop_xy = self._plan(ego, goal)
+        dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
+        if dist < cfg.latch_distance_m:
+            st.latched = True
+
+    # -- planning ---------------------------------------------------------
+    def _plan(self, ego, goal: GoalHypothesis) -> np.ndarray:
+        """A polyline from the ego's lane to the goal (world xy), made of
+        straights and arcs of feasible radius: an S of two arcs for regions
+        along the road, straight-arc-straight for bays across it."""
+        cfg, st = self.cfg, self.state
+        x, y, _ = ego
+        rh = st.road_heading
+        c, s = math.cos(rh), math.sin(rh)
+        ux, vy = c * x + s * y, -s * x + c * y
+        ug, vg = c * goal.xy[0] + s * goal.xy[1], -s * goal.xy[0] + c * goal.xy[1]
+        across = abs(math.sin(goal.axis_angle - rh)) > math.sin(math.radians(50))
+        if not across:
+            ug += cfg.stop_ahead_m     # more room behind; still well inside a 6 m region
+        lane_v = -s * 0.0 + c * st.lane_y
+        v0 = lane_v if abs(vy - lane_v) < 0.6 else vy
+        R = cfg.turn_radius_m
+        if not across:
+            u, v = _s_curve(ux, v0, ug, vg, R)
+        else:
+            side = 1.0 if vg > v0 else -1.0
+            mouth_v = vg - side * 2.3          # the arc ends 2.3 m short of the goal
+            v_start = mouth_v - side * R
+            u_arc = ug - R
+            th = np.linspace(0, np.pi / 2, 16)
+            # move across to v_start first (an S), then the quarter arc, then straight in
+            u1, v1 = _s_curve(ux, v0, u_arc, v_start, R)
+            u = np.concatenate([u1[u1 < u_arc - 0.05], u_arc + R * np.sin(th), [ug, ug]])
+            v = np.concatenate([v1[u1 < u_arc - 0.05], v_start + side * R * (1 - np.cos(th)), [vg, vg + side * 6.0]])
+        xy = np.column_stack([c * u - s * v, s * u + c * v])
+        keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
+        stop = np.array([c * ug - s * vg, s * ug + c * vg])
+        return xy[keep], stop
+
+    def merge_start(self) -> float | None:
+        """Along-road coordinate where the path leaves the lane (None without a path)."""
+        st = self.state
+        if st.path is None:
+            return None
+        rh = st.road_heading
+        c, s = math.cos(rh), math.sin(rh)
+        v = -s * st.path[:, 0] + c * st.path[:, 1]
+        u = c * st.path[:, 0] + s * st.path[:, 1]
+        off = np.nonzero(np.abs(v - v[0]) > 0.05)[0]
+        return float(u[off[0] - 1]) if len(off) else None
+
+    # -- control ----------------------------------------------------------
+    def act(self, ego: tuple[float, float, float], speed: float) -> np.ndarray:
+        st, cfg = self.state, self.cfg
+        x, y, h = ego
+        if st.goal is None or st.path is None:
+            return self._lane_keep(ego, speed, cfg.cruise_speed_mps)
+        if not st.latched:
+            ms = self.merge_start()
+            u_ego = math.cos(st.road_heading) * x + math.sin(st.road_heading) * y
+            if ms is not None and u_ego >= ms - 1.0:
+                st.latched = True            # committed: the path leaves the lane now
+        path = st.path
+        remaining = _distance_along(path, np.array([x, y]), st.stop_xy)
+        v_ref = min(cfg.cruise_speed_mps, math.sqrt(max(0.0, 2 * cfg.decel_mps2 * max(remaining - 0.2, 0.0))))
+        if remaining < 18.0:
+            v_ref = min(v_ref, cfg.approach_speed_mps)
+        if remaining < 0.35 or st.arrived:
+            v_ref = 0.0
+        steer = _track(path, np.array([x, y]), h)
+        acc = np.clip(1.5 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
+        if v_ref == 0.0:
+            acc = -min(ACCEL_RANGE, max(2.0, 3.0 * speed)) if speed > 0.05 else -0.3 * speed
+            if abs(speed) < 0.5:
+                st.stopped_for += self.dt
+                if st.stopped_for >= cfg.stop_hold_s:
+                    st.arrived = True
+        return np.array([acc / ACCEL_RANGE, np.clip(steer / STEER_RANGE, -1, 1)], dtype=np.float64)
+
+    def _lane_keep(self, ego, speed, v_ref) -> np.ndarray:
+        x, y, h = ego
+        rh = self.state.road_heading
+        c, s = math.cos(rh), math.sin(rh)
+        lane = np.array([-s, c]) * self.state.lane_y
+        u = c * x + s * y
+        path = np.array([lane + (u - 5.0) * np.array([c, s]), lane + (u + 30.0) * np.array([c, s])])
+        steer = _track(path, np.array([x, y]), h)
+        acc = np.clip(1.0 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
+        return np.array([acc / ACCEL_RANGE, np.clip(steer / STEER_RANGE, -1, 1)])
+
+    @property
+    def declined(self) -> bool:
+        return self.state.goal is None
+
+    @property
+    def arrived(self) -> bool:
+        return self.state.arrived
+
+
+def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float) -> tuple[np.ndarray, np.ndarray]:
+    """Straight along v0, then two arcs of radius R shifting to vg, ending at
+    (ug, vg) heading along the road, then a run-out. If there is not enough
+    room, the arcs start right away (tighter radius, clipped by the tracker)."""
+    dv = vg - v0
+    if abs(dv) < 0.05:
+        return np.array([u0, ug, ug + 8.0]), np.array([v0, vg, vg])
+    half = abs(dv) / 2
+    cos_t = 1 - half / R if half < R else 0.0
+    theta = math.acos(max(-1.0, min(1.0, cos_t)))
+    length = 2 * R * math.sin(theta)
+    us = ug - length
+    if us < u0 + 0.5:                       # late: squeeze the S into what is left
+        us = u0 + 0.5
+        length = max(ug - us, 1.0)
+        R = (length / 2) ** 2 / (2 * half) + half / 2 if half > 0 else R
+        theta = math.asin(min(1.0, length / (2 * R)))
+    sg = 1.0 if dv > 0 else -1.0
+    t = np.linspace(0, theta, 12)[1:]
+    # first arc (turning towards vg), then the mirrored second arc
+    a1u = us + R * np.sin(t)
+    a1v = v0 + sg * R * (1 - np.cos(t))
+    mid_u, mid_v = us + length / 2, v0 + dv / 2
+    a2u = 2 * mid_u - a1u[::-1][1:]
+    a2v = 2 * mid_v - a1v[::-1][1:]
+    u = np.concatenate([[u0, us], a1u, a2u, [ug, ug + 8.0]])
+    v = np.concatenate([[v0, v0], a1v, a2v, [vg, vg]])
+    return u, v
+
+
+def _closest_index(path: np.ndarray, p: np.ndarray) -> tuple[int, float]:
+    seg = path[1:] - path[:-1]
+    rel = p - path[:-1]
+    L2 = (seg ** 2).sum(1) + 1e-12
+    t = np.clip((rel * seg).sum(1) / L2, 0, 1)
+    proj = path[:-1] + seg * t[:, None]
+    d = ((proj - p) ** 2).sum(1)
+    i = int(np.argmin(d))
+    return i, float(t[i])
+
+
+def _distance_along(path: np.ndarray, p: np.ndarray, goal: np.ndarray) -> float:
+    """Path length from the projection of p to the path point nearest the goal."""
+    i, t = _closest_index(path, p)
+    j, tg = _closest_index(path, goal)
+    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
+    if j < i or (j == i and tg < t):
+        return 0.0
+    if j == i:
+        return float((tg - t) * seg_len[i])
+    return float((1 - t) * seg_len[i] + seg_len[i + 1:j].sum() + tg * seg_len[j])
+
+
+def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.12, k_h: float = 0.7) -> float:
+    """Steering angle that follows the polyline: path curvature feed-forward
+    plus feedback on cross-track and heading error (distance domain, so it
+    behaves the same at every speed). Inverts highway-env's bicycle model:
+    heading rate = v sin(beta) / (L/2), beta = atan(tan(delta) / 2)."""
+    i, t = _closest_index(path, p)
+    seg = path[i + 1] - path[i]
+    psi = math.atan2(seg[1], seg[0])
+    # signed cross-track error: positive when p is to the right of the path
+    rel = p - (path[i] + seg * t)
+    e = -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]
+    # curvature from the heading change to the next segment
+    kappa = 0.0
+    if i + 2 < len(path):
+        seg2 = path[i + 2] - path[i + 1]
+        dpsi = (math.atan2(seg2[1], seg2[0]) - psi + math.pi) % (2 * math.pi) - math.pi
+        ds = 0.5 * (math.hypot(*seg) + math.hypot(*seg2))
+        kappa = dpsi / max(ds, 1e-6)
+    # the centre moves along heading + beta (slip), so compare that with the path
+    beta_ff = math.asin(float(np.clip(kappa * WHEELBASE / 2, -0.44, 0.44)))
+    dh = (heading + beta_ff - psi + math.pi) % (2 * math.pi) - math.pi
+    k = kappa - k_e * e - k_h * dh
+    sb = float(np.clip(k * WHEELBASE / 2, -0.44, 0.44))   # |beta| <= beta at 45 deg steering
+    beta = math.asin(sb)
+    return float(math.atan(2 * math.tan(beta)))

@@ -1,0 +1,180 @@
+"""Closed-loop episodes: ground the instruction, drive there with the goal
+controller, and classify how the episode ended (design section 8).
+
+Every `ground_every` control steps the runner renders the camera frame, asks
+the policy, scores the answer against that frame's ground truth and updates
+the controller. Outcomes: success, wrong_stop, missed, declined, false_stop,
+collision, offroad, timeout.
+"""
+from __future__ import annotations
+
+import concurrent.futures as futures
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from envs.families import family_module
+from envs.gym_env import movers_of
+from envs.highway import WORLDS
+from envs.render import Renderer
+from envs.spec import ScenarioSpec
+from policies.base import Policy
+from policies.controller import ControllerConfig, GoalController
+from sim_eval.evaluate import EvalSample, make_observation
+from sim_eval.scoring import score
+
+OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
+STOP_SPEED = 0.5
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    ground_every: int = 2            # control steps between groundings
+    policy_timeout_s: float = 30.0
+    camera_width: int | None = None  # override the scenarios' camera resolution
+    camera_height: int | None = None
+    controller: ControllerConfig = ControllerConfig()
+    pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
+
+
+class PolicyTimeout(Exception):
+    pass
+
+
+def scenario_type(spec: ScenarioSpec) -> str:
+    n = len(spec.targets)
+    return "no-target" if n == 0 else ("single-target" if n == 1 else "multi-target")
+
+
+def _call(policy: Policy, obs, timeout: float, pool):
+    if pool is None:
+        return policy.predict(obs)
+    fut = pool.submit(policy.predict, obs)
+    try:
+        return fut.result(timeout=timeout)
+    except futures.TimeoutError:
+        raise PolicyTimeout(f"policy did not answer within {timeout:g} s") from None
+
+
+def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig(), pool=None) -> dict:
+    """One episode; returns its row (never raises for policy or simulation faults)."""
+    t_start = time.perf_counter()
+    timing = {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0}
+    etype = scenario_type(spec)
+    row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
+           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth)}
+    if cfg.camera_width and cfg.camera_height:
+        spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
+    try:
+        scene = family_module(spec.family).build_scene(spec)
+        world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
+        world.reset(seed=int(spec.seed))
+        renderer = Renderer(spec.camera, reuse_buffers=True)
+    except Exception as exc:
+        return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
+                "frames": [], **timing}
+    dt = 1.0 / world.config["policy_frequency"]
+    ctrl = GoalController(spec.camera, cfg.controller, dt)
+    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading)
+    policy.reset()
+    frames = []
+    goal_trace = []
+    trajectory = []
+    outcome = None
+    status, error = "ok", None
+    last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])
+    t_goal = None
+    step = 0
+    for step in range(spec.max_steps):
+        v = world.vehicle
+        ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
+        speed = float(v.speed)
+        trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
+        if step % cfg.ground_every == 0 and not ctrl.state.latched:
+            t0 = time.perf_counter()
+            frame = renderer.render(scene, ego, movers_of(world))
+            present = frame.present_regions
+            gt_polys = [p for r in present for p in r.visible_polygons()]
+            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
+                                frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
+                                min((r.distance_m for r in present), default=None))
+            obs, sx, sy = make_observation(sample, policy)
+            t1 = time.perf_counter()
+            timing["render_ms"] += (t1 - t0) * 1000
+            try:
+                pred = _call(policy, obs, cfg.policy_timeout_s, pool)
+                if sx != 1.0 or sy != 1.0:
+                    pred = pred.scaled(sx, sy)
+            except Exception as exc:
+                timing["policy_ms"] += (time.perf_counter() - t1) * 1000
+                status, error = "policy_error", f"{type(exc).__name__}: {exc}"
+                break
+            t2 = time.perf_counter()
+            timing["policy_ms"] += (t2 - t1) * 1000
+            fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
+            frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
+                           "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
+                           "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
+                           "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3)})
+            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []))
+            if ctrl.state.goal is not None:
+                goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
+            timing["control_ms"] += (time.perf_counter() - t2) * 1000
+        t3 = time.perf_counter()
+        action = ctrl.act(ego, speed)
+        t4 = time.perf_counter()
+        timing["control_ms"] += (t4 - t3) * 1000
+        try:
+            world.step(action)
+        except Exception as exc:
+            status, error = "sim_error", f"{type(exc).__name__}: {exc}"
+            break
+        timing["sim_ms"] += (time.perf_counter() - t4) * 1000
+        v = world.vehicle
+        pos = np.array(v.position, dtype=float)
+        if v.crashed:
+            outcome = "collision"
+            break
+        if not scene.is_road(pos):
+            outcome = "offroad"
+            break
+        if ctrl.arrived and abs(v.speed) < STOP_SPEED:
+            inside = any(r.contains(pos) for r in scene.regions)
+            if etype == "no-target":
+                outcome = "false_stop"
+            else:
+                outcome = "success" if inside else "wrong_stop"
+                if inside:
+                    t_goal = (step + 1) * dt
+            break
+        if ctrl.declined and pos[0] > last_x + cfg.pass_margin_m:
+            outcome = "declined" if etype == "no-target" else "missed"
+            break
+    else:
+        if ctrl.declined:
+            outcome = "declined" if etype == "no-target" else "missed"
+        else:
+            outcome = "timeout"
+    v = world.vehicle
+    pos = np.array(v.position, dtype=float)
+    final_d = min((float(np.hypot(*(r.center - pos))) for r in scene.regions), default=None)
+    world.close()
+    row.update({
+        "status": status, "error": error, "outcome": outcome if status == "ok" else None,
+        "steps": step + 1, "sim_time_s": round((step + 1) * dt, 3), "time_to_goal_s": t_goal,
+        "final_distance_m": None if final_d is None else round(final_d, 3),
+        "final_speed_mps": round(float(v.speed), 3), "crashed": bool(v.crashed),
+        "target_distance_m": _initial_target_distance(scene),
+        "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
+        "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions],
+        "wall_s": round(time.perf_counter() - t_start, 4), **{k: round(val, 3) for k, val in timing.items()},
+    })
+    return row
+
+
+def _initial_target_distance(scene) -> float | None:
+    x, y, _ = scene.ego_start
+    ds = [float(math.hypot(r.center[0] - x, r.center[1] - y)) for r in scene.regions]
+    return round(min(ds), 3) if ds else None

@@ -1,0 +1,86 @@
+"""Run directories: `results.jsonl` rows written as they complete (one writer,
+flushed per row), read back tolerantly for resume and reports."""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if hasattr(v, "item") and callable(v.item) and getattr(v, "shape", None) == ():
+        return _clean(v.item())
+    return v
+
+
+class RowWriter:
+    """Appends JSON rows to results.jsonl, flushing and fsyncing each one."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "a", encoding="utf-8")
+
+    def write(self, row: dict) -> None:
+        self._fh.write(json.dumps(_clean(row), sort_keys=True, allow_nan=False) + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_rows(path: Path) -> tuple[list[dict], list[str]]:
+    """Rows of a results.jsonl and a list of problems (line number and why)."""
+    rows, problems = [], []
+    path = Path(path)
+    if not path.exists():
+        return rows, problems
+    with open(path, encoding="utf-8") as fh:
+        for i, line in enumerate(fh, 1):
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as exc:
+                problems.append(f"line {i}: not JSON ({exc.msg})")
+                continue
+            if not isinstance(row, dict) or "id" not in row:
+                problems.append(f"line {i}: not a row (no id)")
+                continue
+            rows.append(row)
+    return rows, problems
+
+
+def truncate_partial_last_line(path: Path) -> None:
+    """After a kill mid-write, drop an unterminated last line so appends stay valid."""
+    path = Path(path)
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with open(path, "r+b") as fh:
+            fh.truncate(cut)
+
+
+def write_json(path: Path, obj) -> None:
+    """Atomic JSON write (temp file + rename)."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_clean(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
+    os.replace(tmp, path)
