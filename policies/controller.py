@@ -37,6 +37,7 @@ class ControllerConfig:
     merge_length_m: float = 10.0
     wide_merge_length_m: float = 16.0   # lateral moves over 4 m (crossing a lane)
     turn_radius_m: float = 6.5          # bays across the road
+    s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
     stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
     max_range_m: float = 70.0           # ignore measurements beyond
     fuse_radius_m: float = 4.0
@@ -211,7 +212,7 @@ class GoalController:
         v0 = lane_v if abs(vy - lane_v) < 0.6 else vy
         R = cfg.turn_radius_m
         if not across:
-            u, v = _s_curve(ux, v0, ug, vg, R)
+            u, v = _s_curve(ux, v0, ug, vg, cfg.s_curve_radius_m)
         else:
             side = 1.0 if vg > v0 else -1.0
             mouth_v = vg - side * 2.3          # the arc ends 2.3 m short of the goal
@@ -219,7 +220,7 @@ class GoalController:
             u_arc = ug - R
             th = np.linspace(0, np.pi / 2, 16)
             # move across to v_start first (an S), then the quarter arc, then straight in
-            u1, v1 = _s_curve(ux, v0, u_arc, v_start, R)
+            u1, v1 = _s_curve(ux, v0, u_arc, v_start, cfg.s_curve_radius_m)
             u = np.concatenate([u1[u1 < u_arc - 0.05], u_arc + R * np.sin(th), [ug, ug]])
             v = np.concatenate([v1[u1 < u_arc - 0.05], v_start + side * R * (1 - np.cos(th)), [vg, vg + side * 6.0]])
         xy = np.column_stack([c * u - s * v, s * u + c * v])
@@ -288,32 +289,18 @@ class GoalController:
 
 
 def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float) -> tuple[np.ndarray, np.ndarray]:
-    """Straight along v0, then two arcs of radius R shifting to vg, ending at
-    (ug, vg) heading along the road, then a run-out. If there is not enough
-    room, the arcs start right away (tighter radius, clipped by the tracker)."""
+    """Straight along v0, then a cosine S shifting to vg whose tightest radius
+    is R, ending at (ug, vg) heading along the road, then a run-out. If there
+    is not enough room, the S starts right away (tighter; the tracker clips)."""
     dv = vg - v0
     if abs(dv) < 0.05:
         return np.array([u0, ug, ug + 8.0]), np.array([v0, vg, vg])
-    half = abs(dv) / 2
-    cos_t = 1 - half / R if half < R else 0.0
-    theta = math.acos(max(-1.0, min(1.0, cos_t)))
-    length = 2 * R * math.sin(theta)
-    us = ug - length
-    if us < u0 + 0.5:                       # late: squeeze the S into what is left
-        us = u0 + 0.5
-        length = max(ug - us, 1.0)
-        R = (length / 2) ** 2 / (2 * half) + half / 2 if half > 0 else R
-        theta = math.asin(min(1.0, length / (2 * R)))
-    sg = 1.0 if dv > 0 else -1.0
-    t = np.linspace(0, theta, 12)[1:]
-    # first arc (turning towards vg), then the mirrored second arc
-    a1u = us + R * np.sin(t)
-    a1v = v0 + sg * R * (1 - np.cos(t))
-    mid_u, mid_v = us + length / 2, v0 + dv / 2
-    a2u = 2 * mid_u - a1u[::-1][1:]
-    a2v = 2 * mid_v - a1v[::-1][1:]
-    u = np.concatenate([[u0, us], a1u, a2u, [ug, ug + 8.0]])
-    v = np.concatenate([[v0, v0], a1v, a2v, [vg, vg]])
+    length = math.pi * math.sqrt(R * abs(dv) / 2)   # max curvature dv pi^2 / (2 L^2) = 1 / R
+    us = max(ug - length, u0 + 0.5)
+    length = max(ug - us, 1.0)
+    t = np.linspace(0, 1, 24)[1:]
+    u = np.concatenate([[u0, us], us + length * t, [ug + 8.0]])
+    v = np.concatenate([[v0, v0], v0 + dv * (1 - np.cos(np.pi * t)) / 2, [vg]])
     return u, v
 
 
@@ -340,7 +327,7 @@ def _distance_along(path: np.ndarray, p: np.ndarray, goal: np.ndarray) -> float:
     return float((1 - t) * seg_len[i] + seg_len[i + 1:j].sum() + tg * seg_len[j])
 
 
-def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.12, k_h: float = 0.7) -> float:
+def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.25, k_h: float = 0.9) -> float:
     """Steering angle that follows the polyline: path curvature feed-forward
     plus feedback on cross-track and heading error (distance domain, so it
     behaves the same at every speed). Inverts highway-env's bicycle model:

@@ -101,7 +101,9 @@ class ModelConfig:
     use_road: bool = True                      # f_road (ablation iii when false)
     depth_source: Literal["sim", "sim-noisy", "none"] = "sim"
     road_source: Literal["sim", "sim-noisy", "none"] = "sim"
-    film: bool = True                          # FiLM text conditioning inside the trainable CNN
+    depth_encoder: Literal["overlay", "map"] = "map"   # overlay: paper (image + pseudo-depth through the
+                                                       # backbone + CNN); map: a small CNN on inverse depth
+    film: bool = True                          # FiLM text conditioning (trainable CNN stages, head tower)
     head: Literal["attn", "flatten"] = "attn"  # polygon/existence head over [h_cmm; f_road]
     decoder: Literal["polygon", "pixel"] = "polygon"   # ablation iv: pixel
     n_slots: int = 4                           # polygon slots (multi-target)
@@ -163,15 +165,28 @@ def _paper_dict() -> dict:
         "model": {
             "backbone": {"kind": "effnet-lite0", "frozen": True},
             "text": {"kind": "minilm", "standardize": True, "tokens": False},
-            "ldpm": {"enabled": True, "n_patches": 2, "patch_size": [128, 128], "source_width": 640},
-            "input_size": [224, 128], "dim": 128, "film": False, "head": "attn",
+            "ldpm": {"enabled": True, "n_patches": 2, "patch_size": [160, 96], "source_width": 640},
+            "input_size": [224, 128], "dim": 128, "film": False, "head": "attn", "depth_encoder": "overlay",
         },
         "train": {"epochs": 40, "batch_size": 128, "lr": 1e-3, "warmup_epochs": 2.0, "decay_at": 0.75,
                   "val_every": 3},
     }
 
 
-PRESETS: dict[str, dict] = {"gennav": {}, "gennav-paper": _paper_dict()}
+def _default_dict() -> dict:
+    return {
+        "model": {
+            "backbone": {"kind": "effnet-lite0", "frozen": True},
+            "text": {"kind": "minilm", "standardize": True, "tokens": True},
+            "ldpm": {"enabled": True, "n_patches": 2, "patch_size": [160, 96], "source_width": 640},
+            "input_size": [224, 128], "dim": 96, "film": True, "head": "attn", "depth_encoder": "map",
+        },
+        "train": {"epochs": 30, "batch_size": 128, "lr": 1e-3, "warmup_epochs": 1.5, "decay_at": 0.75,
+                  "val_every": 3},
+    }
+
+
+PRESETS: dict[str, dict] = {"gennav": _default_dict(), "gennav-paper": _paper_dict()}
 
 
 def _merge(base: dict, over: dict) -> dict:

@@ -38,7 +38,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from policies.gennav.backbones import conv_bn, make_backbone
+from policies.gennav.backbones import FiLM, conv_bn, make_backbone
 from policies.gennav.config import ModelConfig
 from policies.gennav.ldpm import default_rects, paste
 
@@ -88,16 +88,37 @@ def _adapter(cin: int, dim: int) -> nn.Sequential:
     return nn.Sequential(conv_bn(cin, dim), nn.Conv2d(dim, dim, 1), nn.BatchNorm2d(dim))
 
 
-class RoadCNN(nn.Module):
-    """f_road: the road mask (1 channel) down to the stride-16 grid."""
+class MapCNN(nn.Module):
+    """A one-channel map (road mask for f_road, inverse depth for f_depth='map')
+    down to the stride-16 grid."""
 
     def __init__(self, dim: int):
         super().__init__()
         self.net = nn.Sequential(conv_bn(1, 8, 2), conv_bn(8, 16, 2), conv_bn(16, 32, 2), conv_bn(32, dim, 2),
                                  nn.Conv2d(dim, dim, 1), nn.BatchNorm2d(dim))
 
-    def forward(self, road: torch.Tensor) -> torch.Tensor:
-        return self.net(road * 2 - 1)
+    def forward(self, m: torch.Tensor) -> torch.Tensor:
+        return self.net(m * 2 - 1)
+
+
+RoadCNN = MapCNN
+
+
+class FilmTower(nn.Module):
+    def __init__(self, cin: int, d: int, film: bool):
+        super().__init__()
+        self.bn = nn.BatchNorm2d(cin)
+        self.c1, self.c2 = conv_bn(cin, d), conv_bn(d, d)
+        self.films = nn.ModuleList([FiLM(d, d), FiLM(d, d)]) if film else None
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        x = self.c1(self.bn(x))
+        if self.films is not None:
+            x = self.films[0](x, cond)
+        x = self.c2(x)
+        if self.films is not None:
+            x = self.films[1](x, cond)
+        return x
 
 
 class Gennav(nn.Module):
@@ -110,7 +131,10 @@ class Gennav(nn.Module):
         self.backbone = make_backbone(cfg.backbone, d if film else None) if build_backbone else None
         cb = self.backbone.out_channels if self.backbone is not None else _known_channels(cfg)
         self.f_vis = _adapter(cb, d)
-        self.f_depth = _adapter(cb, d) if cfg.depth_on else None
+        if not cfg.depth_on:
+            self.f_depth = None
+        else:
+            self.f_depth = _adapter(cb, d) if cfg.depth_encoder == "overlay" else MapCNN(d)
         self.f_road = RoadCNN(d) if cfg.road_on else None
         if cfg.ldpm.enabled:
             self.f_ldp = _adapter(cb, d)
@@ -118,7 +142,7 @@ class Gennav(nn.Module):
         else:
             self.f_ldp = None
         cin = d * (2 if cfg.road_on else 1) + 2
-        self.tower = nn.Sequential(nn.BatchNorm2d(cin), conv_bn(cin, d), conv_bn(d, d))
+        self.tower = FilmTower(cin, d, cfg.film)
         self.exist = nn.Sequential(nn.Linear(3 * d, d), nn.ReLU(inplace=True), nn.Dropout(cfg.dropout),
                                    nn.Linear(d, 3))
         S, nv = cfg.n_slots, cfg.n_vertices
@@ -156,7 +180,7 @@ class Gennav(nn.Module):
         out = {}
         bb = self.backbone
         out["feat_image"] = bb(batch["image"], cond)
-        if self.f_depth is not None:
+        if self.f_depth is not None and self.cfg.depth_encoder == "overlay":
             out["feat_overlay"] = bb(batch["overlay"], cond)
         if self.f_ldp is not None:
             p = batch["patches"]
@@ -167,7 +191,8 @@ class Gennav(nn.Module):
         return out
 
     def forward(self, batch: dict) -> dict:
-        """batch: image (B,3,H,W) in [0,1]; overlay (B,3,H,W) if f_depth; road (B,1,H,W)
+        """batch: image (B,3,H,W) in [0,1]; overlay (B,3,H,W) if f_depth on the overlay,
+        depth (B,1,H,W) inverse depth in [0,1] if f_depth on the map; road (B,1,H,W)
         if f_road; patches (B,K,3,ph,pw) if LDPM; sent (B,D); tokens (B,L,D) and tmask
         (B,L) if text.tokens. Frozen-backbone features may replace image/overlay/patches."""
         cfg = self.cfg
@@ -183,7 +208,12 @@ class Gennav(nn.Module):
             raise ValueError(f"backbone grid {tuple(fi.shape[-2:])} != expected {(gh, gw)}")
         hi = h_inst[:, :, None, None]
         f_vis = self.f_vis(fi)
-        f_depth = self.f_depth(feats["feat_overlay"].float()) if self.f_depth is not None else None
+        if self.f_depth is None:
+            f_depth = None
+        elif cfg.depth_encoder == "overlay":
+            f_depth = self.f_depth(feats["feat_overlay"].float())
+        else:
+            f_depth = self.f_depth(batch["depth"])
         f_road = self.f_road(batch["road"]) if self.f_road is not None else None
         a = f_vis if f_depth is None else f_vis + f_depth
         if f_road is not None and f_depth is not None:
@@ -202,7 +232,7 @@ class Gennav(nn.Module):
         x = [h_cmm] + ([f_road] if f_road is not None else [])
         coords = _coords(gh, gw, h_cmm)
         x = torch.cat(x + [coords[None].expand(h_cmm.shape[0], -1, -1, -1)], 1)
-        t = self.tower(x)
+        t = self.tower(x, h_inst)
         g = torch.cat([t.amax((2, 3)), t.mean((2, 3)), h_inst], 1)
         out = {"exist_logits": self.exist(g)}
         S, nv = cfg.n_slots, cfg.n_vertices
