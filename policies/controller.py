@@ -36,7 +36,11 @@ class ControllerConfig:
     latch_distance_m: float = 7.0
     merge_length_m: float = 10.0
     wide_merge_length_m: float = 16.0   # lateral moves over 4 m (crossing a lane)
-    turn_radius_m: float = 6.5          # bays across the road
+    turn_radius_m: float = 7.5          # into a bay across the road
+    bay_straight_m: float = 1.8         # straight into the bay after the arc
+    across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
+    bay_speed_mps: float = 2.2
+    preview_s: float = 0.3              # curvature feed-forward looks this far ahead
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
     stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
     max_range_m: float = 70.0           # ignore measurements beyond
@@ -57,10 +61,12 @@ class GoalHypothesis:
     weight: float
     hits: int = 1
     last_range: float = 0.0
+    extent: np.ndarray = field(default_factory=lambda: np.zeros(2))  # along / across the road, m
 
-    def update(self, xy: np.ndarray, angle: float, w: float, rng: float) -> None:
+    def update(self, xy: np.ndarray, angle: float, w: float, rng: float, extent: np.ndarray) -> None:
         tot = self.weight + w
         self.xy = (self.weight * self.xy + w * xy) / tot
+        self.extent = np.maximum(self.extent, extent)   # occlusion only ever hides part of a region
         # average axis angles mod pi via doubled angles
         a = self.weight * np.exp(2j * self.axis_angle) + w * np.exp(2j * angle)
         self.axis_angle = float(np.angle(a) / 2)
@@ -154,7 +160,11 @@ class GoalController:
                 if area < 0.5:
                     continue
                 rng = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
-                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng))
+                rh = st.road_heading
+                along = g @ np.array([math.cos(rh), math.sin(rh)])
+                across = g @ np.array([-math.sin(rh), math.cos(rh)])
+                ext = np.array([np.ptp(along), np.ptp(across)])
+                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng, ext))
         if not meas:
             st.no_target_streak += 1
             goal = st.goal
@@ -166,16 +176,16 @@ class GoalController:
                     st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
             return
         st.no_target_streak = 0
-        for c, ang, w, rng in meas:
+        for c, ang, w, rng, ext in meas:
             best = None
             for hyp in st.hypotheses:
                 d = float(np.hypot(*(hyp.xy - c)))
                 if d < cfg.fuse_radius_m and (best is None or d < best[0]):
                     best = (d, hyp)
             if best is None:
-                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng))
+                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext))
             else:
-                best[1].update(np.asarray(c, float), ang, w, rng)
+                best[1].update(np.asarray(c, float), ang, w, rng, ext)
         self._choose_goal(ego)
 
     def _choose_goal(self, ego) -> None:
@@ -195,38 +205,42 @@ class GoalController:
             st.latched = True
 
     # -- planning ---------------------------------------------------------
-    def _plan(self, ego, goal: GoalHypothesis) -> np.ndarray:
-        """A polyline from the ego's lane to the goal (world xy), made of
-        straights and arcs of feasible radius: an S of two arcs for regions
-        along the road, straight-arc-straight for bays across it."""
+    def _plan(self, ego, goal: GoalHypothesis) -> tuple[np.ndarray, np.ndarray]:
+        """A polyline for the car's centre to the goal and the stop point on it:
+        a cosine S for regions along the road; for bays across it, an S to the
+        far side of the aisle, a straight, a quarter arc and a straight in."""
         cfg, st = self.cfg, self.state
         x, y, _ = ego
         rh = st.road_heading
         c, s = math.cos(rh), math.sin(rh)
         ux, vy = c * x + s * y, -s * x + c * y
         ug, vg = c * goal.xy[0] + s * goal.xy[1], -s * goal.xy[0] + c * goal.xy[1]
-        across = abs(math.sin(goal.axis_angle - rh)) > math.sin(math.radians(50))
-        if not across:
-            ug += cfg.stop_ahead_m     # more room behind; still well inside a 6 m region
-        lane_v = -s * 0.0 + c * st.lane_y
+        lane_v = c * st.lane_y
         v0 = lane_v if abs(vy - lane_v) < 0.6 else vy
-        R = cfg.turn_radius_m
-        if not across:
+        if not self.is_across(goal):
+            ug += cfg.stop_ahead_m          # more room behind; still well inside a 6 m region
             u, v = _s_curve(ux, v0, ug, vg, cfg.s_curve_radius_m)
         else:
+            R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
-            mouth_v = vg - side * 2.3          # the arc ends 2.3 m short of the goal
+            mouth_v = vg - side * cfg.bay_straight_m
             v_start = mouth_v - side * R
             u_arc = ug - R
-            th = np.linspace(0, np.pi / 2, 16)
-            # move across to v_start first (an S), then the quarter arc, then straight in
-            u1, v1 = _s_curve(ux, v0, u_arc, v_start, cfg.s_curve_radius_m)
-            u = np.concatenate([u1[u1 < u_arc - 0.05], u_arc + R * np.sin(th), [ug, ug]])
-            v = np.concatenate([v1[u1 < u_arc - 0.05], v_start + side * R * (1 - np.cos(th)), [vg, vg + side * 6.0]])
+            th = np.linspace(0, np.pi / 2, 20)
+            u1, v1 = _s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
+            keep = u1 < u_arc - 3.05
+            u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
+            v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
+                                [vg, vg + side * 6.0]])
         xy = np.column_stack([c * u - s * v, s * u + c * v])
         keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
         stop = np.array([c * ug - s * vg, s * ug + c * vg])
         return xy[keep], stop
+
+    def is_across(self, goal: GoalHypothesis) -> bool:
+        """A bay across the road (deeper than any lane is wide) rather than a
+        region along it; decided on extents, which occlusion can only shrink."""
+        return bool(goal.extent[1] >= self.cfg.across_min_depth_m and goal.extent[1] > goal.extent[0])
 
     def merge_start(self) -> float | None:
         """Along-road coordinate where the path leaves the lane (None without a path)."""
@@ -252,13 +266,16 @@ class GoalController:
             if ms is not None and u_ego >= ms - 1.0:
                 st.latched = True            # committed: the path leaves the lane now
         path = st.path
-        remaining = _distance_along(path, np.array([x, y]), st.stop_xy)
+        p = np.array([x, y])
+        remaining = _distance_along(path, p, st.stop_xy)
         v_ref = min(cfg.cruise_speed_mps, math.sqrt(max(0.0, 2 * cfg.decel_mps2 * max(remaining - 0.2, 0.0))))
         if remaining < 18.0:
             v_ref = min(v_ref, cfg.approach_speed_mps)
+        if remaining < 26.0 and self.is_across(st.goal):
+            v_ref = min(v_ref, cfg.bay_speed_mps)
         if remaining < 0.35 or st.arrived:
             v_ref = 0.0
-        steer = _track(path, np.array([x, y]), h)
+        steer = _track(path, p, h, preview=cfg.preview_s * abs(speed))
         acc = np.clip(1.5 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
         if v_ref == 0.0:
             acc = -min(ACCEL_RANGE, max(2.0, 3.0 * speed)) if speed > 0.05 else -0.3 * speed
@@ -274,7 +291,7 @@ class GoalController:
         c, s = math.cos(rh), math.sin(rh)
         lane = np.array([-s, c]) * self.state.lane_y
         u = c * x + s * y
-        path = np.array([lane + (u - 5.0) * np.array([c, s]), lane + (u + 30.0) * np.array([c, s])])
+        path = np.array([lane + (u - 8.0) * np.array([c, s]), lane + (u + 30.0) * np.array([c, s])])
         steer = _track(path, np.array([x, y]), h)
         acc = np.clip(1.0 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
         return np.array([acc / ACCEL_RANGE, np.clip(steer / STEER_RANGE, -1, 1)])
@@ -327,28 +344,34 @@ def _distance_along(path: np.ndarray, p: np.ndarray, goal: np.ndarray) -> float:
     return float((1 - t) * seg_len[i] + seg_len[i + 1:j].sum() + tg * seg_len[j])
 
 
-def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.25, k_h: float = 0.9) -> float:
-    """Steering angle that follows the polyline: path curvature feed-forward
-    plus feedback on cross-track and heading error (distance domain, so it
-    behaves the same at every speed). Inverts highway-env's bicycle model:
-    heading rate = v sin(beta) / (L/2), beta = atan(tan(delta) / 2)."""
+def _curvature_ahead(path: np.ndarray, i: int, t: float, preview: float) -> float:
+    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
+    pos = (1 - t) * seg_len[i] if i < len(seg_len) else 0.0
+    k = i
+    while preview > pos and k + 1 < len(seg_len):
+        k += 1
+        pos += seg_len[k]
+    if k + 1 >= len(path) - 1:
+        return 0.0
+    a = path[k + 1] - path[k]
+    b = path[k + 2] - path[k + 1]
+    dpsi = (math.atan2(b[1], b[0]) - math.atan2(a[1], a[0]) + math.pi) % (2 * math.pi) - math.pi
+    return dpsi / max(0.5 * (seg_len[k] + seg_len[k + 1]), 1e-6)
+
+
+def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.25, k_h: float = 0.9,
+                  preview: float = 0.0) -> float:
+    """Steering that makes the car's CENTRE follow the polyline. The centre of
+    highway-env's bicycle moves along heading + beta, beta = atan(tan(delta) / 2),
+    with heading rate v sin(beta) / (L/2); so compare heading + beta with the path."""
     i, t = _closest_index(path, p)
     seg = path[i + 1] - path[i]
     psi = math.atan2(seg[1], seg[0])
-    # signed cross-track error: positive when p is to the right of the path
     rel = p - (path[i] + seg * t)
     e = -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]
-    # curvature from the heading change to the next segment
-    kappa = 0.0
-    if i + 2 < len(path):
-        seg2 = path[i + 2] - path[i + 1]
-        dpsi = (math.atan2(seg2[1], seg2[0]) - psi + math.pi) % (2 * math.pi) - math.pi
-        ds = 0.5 * (math.hypot(*seg) + math.hypot(*seg2))
-        kappa = dpsi / max(ds, 1e-6)
-    # the centre moves along heading + beta (slip), so compare that with the path
+    kappa = _curvature_ahead(path, i, t, preview)
     beta_ff = math.asin(float(np.clip(kappa * WHEELBASE / 2, -0.44, 0.44)))
     dh = (heading + beta_ff - psi + math.pi) % (2 * math.pi) - math.pi
     k = kappa - k_e * e - k_h * dh
-    sb = float(np.clip(k * WHEELBASE / 2, -0.44, 0.44))   # |beta| <= beta at 45 deg steering
-    beta = math.asin(sb)
+    beta = math.asin(float(np.clip(k * WHEELBASE / 2, -0.44, 0.44)))   # |beta| <= its value at 45 deg
     return float(math.atan(2 * math.tan(beta)))

@@ -59,6 +59,73 @@ def _quiet_sdl() -> None:
         os.environ["XDG_RUNTIME_DIR"] = d
 
 
+def _policy(args):
+    from policies.registry import make_policy
+    opts = {}
+    for kv in getattr(args, "policy_opt", None) or []:
+        if "=" not in kv:
+            raise UserError(f"--policy-opt {kv!r}: expected KEY=VALUE")
+        k, v = kv.split("=", 1)
+        opts[k] = _parse_value(v)
+    return make_policy(args.policy, checkpoint=args.checkpoint, **opts)
+
+
+def _parse_value(v: str):
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(v.lower(), v)
+
+
+def _positive(name):
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive integer") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} {v}: must be a positive integer")
+        return v
+    return conv
+
+
+def _cmd_eval(args) -> int:
+    from sim_eval.eval_data import eval_samples
+    from sim_eval.evaluate import evaluate, format_breakdown, format_table
+    if (args.data is None) == (args.split is None):
+        raise UserError("give exactly one of --data DIR or --split S (with --n N --seed K)")
+    policy = _policy(args)
+    samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
+                                  resolution=args.resolution)
+    summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table([(policy.name, summary)]))
+        print(format_breakdown(summary))
+        print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.run import format_summary, load_episodes, run_suite
+    from sim_eval.suites import suite_path
+    path = suite_path(args.suite)
+    specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
+    policy = _policy(args)
+    cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout)
+    summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+        print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sim-eval", description="Simulation-in-the-loop evaluation of language-grounded driving.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -76,11 +143,47 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true")
     r.set_defaults(fn=_cmd_render)
 
+    e = sub.add_parser("eval", help="open-loop evaluation of a policy on benchmark samples")
+    e.add_argument("--policy", required=True)
+    e.add_argument("--checkpoint", default=None)
+    e.add_argument("--policy-opt", action="append", metavar="KEY=VALUE", help="policy option (repeatable)")
+    e.add_argument("--data", default=None, help="an exported dataset directory")
+    e.add_argument("--split", default=None, help="generate in memory: train|val|test|test-paraphrase")
+    e.add_argument("--n", type=_positive("--n"), default=None)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--resolution", default=None, help="WxH for in-memory samples (default 640x360)")
+    e.add_argument("--out", required=True)
+    e.add_argument("--resume", action="store_true")
+    e.add_argument("--json", action="store_true", help="print the summary object on stdout")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(fn=_cmd_eval)
+
+    rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
+    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | FILE")
+    rn.add_argument("--policy", required=True)
+    rn.add_argument("--checkpoint", default=None)
+    rn.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")
+    rn.add_argument("--out", required=True)
+    rn.add_argument("--episodes", type=_positive("--episodes"), default=None, help="only the first N episodes")
+    rn.add_argument("--resume", action="store_true", help="skip episodes already in results.jsonl")
+    rn.add_argument("--ground-every", type=_positive("--ground-every"), default=2,
+                    help="control steps between groundings (policy at 5 Hz)")
+    rn.add_argument("--policy-timeout", type=float, default=30.0, help="seconds per policy call")
+    rn.add_argument("--json", action="store_true")
+    rn.add_argument("--quiet", action="store_true")
+    rn.set_defaults(fn=_cmd_run)
+
     b = sub.add_parser("bench", help="speed benchmarks")
     b.add_argument("what", choices=["render"])
     b.add_argument("--frames", type=int, default=200)
     b.add_argument("--json", action="store_true")
     b.set_defaults(fn=_cmd_bench)
+    from sim_eval.cli_train import add_bench_model, add_gennav_eval_parser, add_train_parser
+    add_bench_model(b)
+    add_train_parser(sub)
+    add_gennav_eval_parser(sub)
+    from sim_eval.cli_dataset import register as register_dataset
+    register_dataset(sub, b)
     return p
 
 

@@ -58,6 +58,14 @@ def _call(policy: Policy, obs, timeout: float, pool):
         raise PolicyTimeout(f"policy did not answer within {timeout:g} s") from None
 
 
+def _checked(pred):
+    """A policy must return a Prediction; anything else is a policy error."""
+    from policies.base import Prediction
+    if not isinstance(pred, Prediction):
+        raise TypeError(f"policy returned {type(pred).__name__}, not a Prediction")
+    return pred
+
+
 def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig(), pool=None) -> dict:
     """One episode; returns its row (never raises for policy or simulation faults)."""
     t_start = time.perf_counter()
@@ -104,7 +112,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             t1 = time.perf_counter()
             timing["render_ms"] += (t1 - t0) * 1000
             try:
-                pred = _call(policy, obs, cfg.policy_timeout_s, pool)
+                pred = _checked(_call(policy, obs, cfg.policy_timeout_s, pool))
                 if sx != 1.0 or sy != 1.0:
                     pred = pred.scaled(sx, sy)
             except Exception as exc:

@@ -130,7 +130,8 @@ def target_episode(family: str, rng, multi: bool, sid: str, seed: int,
         spec = replace(base, instruction=text, targets=tuple(tg),
                        type="multi-target" if multi else "single-target")
         dist = _region_distance(spec)
-        if not (dist_range[0] <= dist <= dist_range[1]):
+        lo = max(dist_range[0], 25.0) if family == "parking" and rel != "next_to" else dist_range[0]
+        if not (lo <= dist <= dist_range[1]):
             continue
         return spec
     return None

@@ -4490,9 +4490,9 @@ scenarios:
     spot:
     - 1
     - 8
-  instruction: Pull up to the left of the blue car on the left, please.
+  instruction: Go ahead and stop the car beside blue car on the left side.
   targets:
-  - relation: left_of
+  - relation: next_to
     landmark: l2
   max_steps: 150
   type: single-target
@@ -5768,9 +5768,9 @@ scenarios:
     spot:
     - 0
     - 16
-  instruction: Please pull over to the left of the yellow car on the left.
+  instruction: Drop me off beside the yellow car on the left side, please.
   targets:
-  - relation: left_of
+  - relation: next_to
     landmark: l3
   max_steps: 150
   type: single-target

@@ -63,9 +63,9 @@ scenarios:
     spot:
     - 0
     - 1
-  instruction: Let's pull over in the spot directly behind red car.
+  instruction: I want you to pull up next to red car.
   targets:
-  - relation: behind
+  - relation: next_to
     landmark: l8
   max_steps: 150
   type: single-target

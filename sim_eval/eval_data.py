@@ -1,0 +1,30 @@
+"""Where open-loop evaluation gets its samples: an exported dataset
+directory, or a split generated in memory (no files written)."""
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from sim_eval.evaluate import EvalSample
+
+
+def item_to_sample(item: dict) -> EvalSample:
+    from sim_eval.dataset import camera_of
+    return EvalSample(
+        id=item["id"], type=item["type"], family=item["family"], instruction=item["instruction"],
+        rgb=item["image"], depth=item.get("depth"), road=item.get("road"), gt_mask=np.asarray(item["gt_mask"], bool),
+        gt_polygons=[np.asarray(p, dtype=np.float64) for p in item["polygons"]], camera=camera_of(item),
+        distance_m=item.get("distance_m"))
+
+
+def eval_samples(data: str | None = None, split: str | None = None, n: int | None = None, seed: int = 0,
+                 resolution: str | None = None, workers: int = 1) -> tuple[Iterator[EvalSample], int]:
+    """(samples, count) from `data` (a directory) or `split`/`n`/`seed`."""
+    from sim_eval.dataset import InMemorySplit, load_dataset
+    if data is not None:
+        ds = load_dataset(data)
+        count = len(ds) if n is None else min(n, len(ds))
+        return (item_to_sample(ds[i]) for i in range(count)), count
+    ds = InMemorySplit(split, n=n, seed=seed, resolution=resolution, workers=workers)
+    return (item_to_sample(it) for it in ds), len(ds)

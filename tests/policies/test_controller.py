@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from envs.camera import Camera
+from envs.highway import WORLDS
+from envs.spec import CameraSpec
+from policies.controller import GoalController, ground_polygon, polygon_centroid_axis
+from tests.envs.helpers import scene_of
+
+CAM = CameraSpec(width=640, height=360)
+
+
+def _drive(scene, goal_poly_world, steps=160, observe_every=2):
+    """Feed the controller the exact image polygon of a fixed world region."""
+    world = WORLDS[scene.family](scene, np.random.default_rng(0))
+    world.reset(seed=0)
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=scene.ego_start[1])
+    cam = Camera(CAM)
+    for k in range(steps):
+        v = world.vehicle
+        ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
+        if k % observe_every == 0:
+            polys = []
+            if goal_poly_world is not None:
+                pose = cam.pose(*ego)
+                uv, z = cam.project_ground(pose, goal_poly_world)
+                if np.isfinite(uv).all() and (uv[:, 1] < CAM.height).any():
+                    polys = [uv]
+            ctrl.observe(ego, bool(polys), polys)
+        world.step(ctrl.act(ego, float(v.speed)))
+        if world.vehicle.crashed or ctrl.arrived:
+            break
+    v = world.vehicle
+    return np.array(v.position, dtype=float), float(v.speed), bool(v.crashed), ctrl
+
+
+@pytest.mark.parametrize("start_s, goal", [
+    (0.0, ((24.0, 30.0), (3.5, 6.3))),     # right parking lane
+    (10.0, ((45.0, 51.0), (3.5, 6.3))),
+    (0.0, ((30.0, 36.0), (0.0, 3.5))),     # own lane
+    (5.0, ((40.0, 46.0), (-6.3, -3.5))),   # across the oncoming lane
+])
+def test_controller_reaches_fixed_goals_from_several_starts(start_s, goal):
+    scene = scene_of(ego={"s_m": start_s, "speed_mps": 6.0})
+    (x0, x1), (y0, y1) = goal
+    poly = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    pos, speed, crashed, ctrl = _drive(scene, poly)
+    assert not crashed and ctrl.arrived and abs(speed) < 0.5
+    assert x0 < pos[0] < x1 and y0 < pos[1] < y1
+    assert np.hypot(pos[0] - (x0 + x1) / 2, pos[1] - (y0 + y1) / 2) < 2.6
+
+
+def test_controller_parks_in_a_bay():
+    scene = scene_of("parking", ego={"speed_mps": 4.0})
+    bay = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 9.6], [31.1, 9.6]])
+    pos, speed, crashed, ctrl = _drive(scene, bay)
+    assert not crashed and ctrl.arrived
+    assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
+
+
+def test_controller_declines_without_a_goal():
+    scene = scene_of(ego={"speed_mps": 6.0})
+    pos, speed, crashed, ctrl = _drive(scene, None, steps=60)
+    assert ctrl.declined and not ctrl.arrived and not crashed
+    assert speed > 5.0 and abs(pos[1] - 1.75) < 0.2 and pos[0] > 60
+
+
+def test_ground_polygon_round_trip_and_axis():
+    cam = Camera(CAM)
+    pose = cam.pose(0, 1.75, 0)
+    world = np.array([[20.0, 3.5], [26.0, 3.5], [26.0, 6.3], [20.0, 6.3]])
+    uv, _ = cam.project_ground(pose, world)
+    g = ground_polygon(cam, pose, uv, 70.0)
+    np.testing.assert_allclose(g, world, atol=1e-6)
+    c, ang, area = polygon_centroid_axis(g)
+    np.testing.assert_allclose(c, [23.0, 4.9], atol=1e-6)
+    assert abs(np.sin(ang)) < 1e-6 and abs(area - 6 * 2.8) < 1e-6
+    assert ground_polygon(cam, pose, np.array([[0, 0], [1, np.nan], [2, 2]]), 70.0) is None
