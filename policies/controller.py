@@ -37,7 +37,7 @@ class ControllerConfig:
     merge_length_m: float = 10.0
     wide_merge_length_m: float = 16.0   # lateral moves over 4 m (crossing a lane)
     turn_radius_m: float = 7.5          # into a bay across the road
-    bay_straight_m: float = 1.8         # straight into the bay after the arc
+    bay_straight_m: float = 2.8         # straight into the bay after the arc
     across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
     bay_speed_mps: float = 2.2
     preview_s: float = 0.3              # curvature feed-forward looks this far ahead
