@@ -40,6 +40,8 @@ class ControllerConfig:
     bay_straight_m: float = 2.8         # straight into the bay after the arc
     across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
     bay_speed_mps: float = 2.2
+    bay_aim_back_m: float = 0.4         # aim this far short (along the road) of the bay centre
+    max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
     preview_s: float = 0.3              # curvature feed-forward looks this far ahead
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
     stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
@@ -62,11 +64,14 @@ class GoalHypothesis:
     hits: int = 1
     last_range: float = 0.0
     extent: np.ndarray = field(default_factory=lambda: np.zeros(2))  # along / across the road, m
+    across_span: tuple[float, float] = (math.inf, -math.inf)  # union of seen across-road coordinates
 
-    def update(self, xy: np.ndarray, angle: float, w: float, rng: float, extent: np.ndarray) -> None:
+    def update(self, xy: np.ndarray, angle: float, w: float, rng: float, extent: np.ndarray,
+               span: tuple[float, float]) -> None:
         tot = self.weight + w
         self.xy = (self.weight * self.xy + w * xy) / tot
         self.extent = np.maximum(self.extent, extent)   # occlusion only ever hides part of a region
+        self.across_span = (min(self.across_span[0], span[0]), max(self.across_span[1], span[1]))
         # average axis angles mod pi via doubled angles
         a = self.weight * np.exp(2j * self.axis_angle) + w * np.exp(2j * angle)
         self.axis_angle = float(np.angle(a) / 2)
@@ -164,7 +169,8 @@ class GoalController:
                 along = g @ np.array([math.cos(rh), math.sin(rh)])
                 across = g @ np.array([-math.sin(rh), math.cos(rh)])
                 ext = np.array([np.ptp(along), np.ptp(across)])
-                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng, ext))
+                span = (float(across.min()), float(across.max())) if rng < 35.0 else (math.inf, -math.inf)
+                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng, ext, span))
         if not meas:
             st.no_target_streak += 1
             goal = st.goal
@@ -176,16 +182,16 @@ class GoalController:
                     st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
             return
         st.no_target_streak = 0
-        for c, ang, w, rng, ext in meas:
+        for c, ang, w, rng, ext, span in meas:
             best = None
             for hyp in st.hypotheses:
                 d = float(np.hypot(*(hyp.xy - c)))
                 if d < cfg.fuse_radius_m and (best is None or d < best[0]):
                     best = (d, hyp)
             if best is None:
-                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext))
+                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext, span))
             else:
-                best[1].update(np.asarray(c, float), ang, w, rng, ext)
+                best[1].update(np.asarray(c, float), ang, w, rng, ext, span)
         self._choose_goal(ego)
 
     def _choose_goal(self, ego) -> None:
@@ -223,8 +229,14 @@ class GoalController:
         else:
             R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
+            lo, hi = goal.across_span
+            if hi - lo >= cfg.across_min_depth_m:
+                vg = 0.5 * (lo + hi)     # the bay's middle: the deep end is often hidden (centroid biased)
             mouth_v = vg - side * cfg.bay_straight_m
             v_start = mouth_v - side * R
+            # stay within reach of the lane (a far, partly seen bay looks shallower)
+            v_start = float(np.clip(v_start, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
+            ug -= cfg.bay_aim_back_m      # the body lags the path in the turn: its front swings forward
             u_arc = ug - R
             th = np.linspace(0, np.pi / 2, 20)
             u1, v1 = _s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
@@ -261,10 +273,15 @@ class GoalController:
         if st.goal is None or st.path is None:
             return self._lane_keep(ego, speed, cfg.cruise_speed_mps)
         if not st.latched:
-            ms = self.merge_start()
             u_ego = math.cos(st.road_heading) * x + math.sin(st.road_heading) * y
-            if ms is not None and u_ego >= ms - 1.0:
-                st.latched = True            # committed: the path leaves the lane now
+            if self.is_across(st.goal):
+                # keep refining a bay until the quarter arc begins
+                ug = math.cos(st.road_heading) * st.goal.xy[0] + math.sin(st.road_heading) * st.goal.xy[1]
+                commit = ug - cfg.turn_radius_m - 3.0
+            else:
+                commit = self.merge_start()
+            if commit is not None and u_ego >= commit - 1.0:
+                st.latched = True            # committed: the path leaves the lane / turns in now
         path = st.path
         p = np.array([x, y])
         remaining = _distance_along(path, p, st.stop_xy)

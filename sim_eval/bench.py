@@ -79,3 +79,25 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
     out["faster_than_topdown"] = (out["render_fps_1600x900"] > out["topdown_fps_1600x900"]
                                   and out["render_fps_640x360"] > out["topdown_fps_640x360"])
     return out
+
+
+def bench_loop(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,
+               checkpoint: str | None = None) -> dict:
+    """Closed-loop throughput of a policy on a suite, and where the time goes."""
+    import tempfile
+
+    from policies.registry import make_policy
+    from sim_eval.run import load_episodes, run_suite
+    from sim_eval.suites import suite_path
+    specs = load_episodes(suite_path(suite), episodes)
+    policy = make_policy(policy_name, checkpoint=checkpoint)
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        s = run_suite(specs, policy, d, quiet=True)
+        wall = time.perf_counter() - t
+    return {"policy": policy_name, "suite": suite, "episodes": len(specs),
+            "episodes_per_min": round(60.0 * len(specs) / wall, 2),
+            "episodes_per_min_in_episodes": None if s["episodes_per_min"] is None else round(s["episodes_per_min"], 2),
+            "time_split_percent": s["time_split"], "policy_ms_per_frame": s["policy_ms_per_frame"],
+            "goal_reach_rate": s["goal_reach_rate"], "decline_rate": s["decline_rate"],
+            "collision_rate": s["collision_rate"], "wall_s": round(wall, 2)}

@@ -40,8 +40,11 @@ def _cmd_bench(args) -> int:
         if args.frames <= 0:
             raise UserError(f"--frames {args.frames}: must be a positive integer")
         result = bench.bench_render(frames=args.frames)
+    elif args.what == "loop":
+        result = bench.bench_loop(getattr(args, "policy", None) or "gennav", args.suite, args.episodes,
+                                  getattr(args, "checkpoint", None))
     else:
-        raise UserError(f"unknown benchmark {args.what!r}; allowed: render")
+        raise UserError(f"unknown benchmark {args.what!r}; allowed: render, loop")
     if args.json:
         print(json.dumps(result))
     else:
@@ -174,8 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
     rn.set_defaults(fn=_cmd_run)
 
     b = sub.add_parser("bench", help="speed benchmarks")
-    b.add_argument("what", choices=["render"])
-    b.add_argument("--frames", type=int, default=200)
+    b.add_argument("what", choices=["render", "loop"])
+    b.add_argument("--frames", type=int, default=200, help="render: frames to time")
+    b.add_argument("--suite", default="smoke", help="loop: suite name or file")
+    b.add_argument("--episodes", type=_positive("--episodes"), default=None, help="loop: first N episodes")
     b.add_argument("--json", action="store_true")
     b.set_defaults(fn=_cmd_bench)
     from sim_eval.cli_train import add_bench_model, add_gennav_eval_parser, add_train_parser
