@@ -130,7 +130,7 @@ def target_episode(family: str, rng, multi: bool, sid: str, seed: int,
         spec = replace(base, instruction=text, targets=tuple(tg),
                        type="multi-target" if multi else "single-target")
         dist = _region_distance(spec)
-        lo = max(dist_range[0], 25.0) if family == "parking" and rel != "next_to" else dist_range[0]
+        lo = max(dist_range[0], 25.0) if family == "parking" and rel != "next_to" else max(dist_range[0], 15.0)
         if not (lo <= dist <= dist_range[1]):
             continue
         return spec

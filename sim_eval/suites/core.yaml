@@ -58,7 +58,7 @@ scenarios:
     color: black
     side: right
     s_m: 57.6
-  instruction: Drop me off right next to the green truck, please.
+  instruction: Go ahead and stop the car right next to the green truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -103,7 +103,7 @@ scenarios:
     side: left
     s_m: 66.1
     place: lane
-  instruction: You can pull up on the right side of the pedestrian wearing red.
+  instruction: Just pull up on the right side of the pedestrian wearing red.
   targets:
   - relation: right_of
     landmark: l2
@@ -165,7 +165,7 @@ scenarios:
     side: left
     s_m: 52.6
     place: sidewalk
-  instruction: Let's drop me off directly behind the pedestrian in red.
+  instruction: Alright, stop the car directly behind the pedestrian in red now.
   targets:
   - relation: behind
     landmark: l2
@@ -235,7 +235,7 @@ scenarios:
     spot:
     - 0
     - 12
-  instruction: Drop me off alongside a green car.
+  instruction: Stop the car alongside a green car.
   targets:
   - relation: next_to
     landmark: l8
@@ -291,7 +291,7 @@ scenarios:
     spot:
     - 1
     - 21
-  instruction: You can stop the car right next to green car on the right side.
+  instruction: Just pull the car over right next to green car on the right side.
   targets:
   - relation: next_to
     landmark: l2
@@ -337,7 +337,7 @@ scenarios:
     color: white
     side: right
     s_m: 70.9
-  instruction: Let's wait to the right of a blue car on the left side.
+  instruction: When you can, drop me off to the right of a blue car on the left side.
   targets:
   - relation: right_of
     landmark: l2
@@ -376,7 +376,7 @@ scenarios:
     color: red
     side: left
     s_m: 35.0
-  instruction: Go ahead and park the car right next to the black car on the left.
+  instruction: Alright, stop for a moment right next to the black car on the left now.
   targets:
   - relation: next_to
     landmark: l2
@@ -428,7 +428,7 @@ scenarios:
     color: black
     side: right
     s_m: 44.5
-  instruction: I want you to stop the car alongside the silver car on the right side.
+  instruction: Okay, pull the car over alongside the silver car on the right side.
   targets:
   - relation: next_to
     landmark: l4
@@ -508,7 +508,7 @@ scenarios:
     spot:
     - 1
     - 18
-  instruction: Park the car right behind a green van on the left side.
+  instruction: Stop for a moment right behind a green van on the left side.
   targets: []
   max_steps: 150
   type: no-target
@@ -586,7 +586,7 @@ scenarios:
     spot:
     - 1
     - 0
-  instruction: Go ahead and pull over right behind the black car.
+  instruction: Alright, wait right behind the black car now.
   targets: []
   max_steps: 150
   type: no-target
@@ -641,7 +641,7 @@ scenarios:
     side: left
     s_m: 40.1
     place: sidewalk
-  instruction: Let's pull in alongside the white bus.
+  instruction: When you can, park the car alongside the white bus.
   targets: []
   max_steps: 150
   type: no-target
@@ -696,7 +696,7 @@ scenarios:
     side: right
     s_m: 28.2
     place: curb
-  instruction: Stop alongside silver cone on the right side.
+  instruction: Pull up alongside silver cone on the right side.
   targets:
   - relation: next_to
     landmark: l5
@@ -758,7 +758,7 @@ scenarios:
     side: right
     s_m: 27.6
     place: curb
-  instruction: Let's pull in on the left side of the pedestrian in black.
+  instruction: Just park the car on the left side of the pedestrian in black.
   targets:
   - relation: left_of
     landmark: l1
@@ -858,7 +858,7 @@ scenarios:
     spot:
     - 0
     - 12
-  instruction: Please drop me off right next to pedestrian on the right.
+  instruction: Can you pull in right next to pedestrian on the right?
   targets:
   - relation: next_to
     landmark: l11
@@ -962,7 +962,7 @@ scenarios:
     spot:
     - 1
     - 17
-  instruction: Stop the car beside the pedestrian in green, please.
+  instruction: Let's pull the car over beside the pedestrian in green.
   targets:
   - relation: next_to
     landmark: l3
@@ -1027,7 +1027,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 39.0
-  instruction: You can pull over right next to yellow cone on the right.
+  instruction: Find a place to drop me off right next to yellow cone on the right.
   targets:
   - relation: next_to
     landmark: l8
@@ -1063,7 +1063,7 @@ scenarios:
     side: right
     s_m: 63.5
     place: curb
-  instruction: Go ahead and stop to the left of the van.
+  instruction: Alright, pull up to the left of the van now.
   targets:
   - relation: left_of
     landmark: l2
@@ -1099,7 +1099,7 @@ scenarios:
     side: left
     s_m: 33.2
     place: sidewalk
-  instruction: Please pull in behind the pedestrian wearing black.
+  instruction: Can you park the car behind the pedestrian wearing black?
   targets:
   - relation: behind
     landmark: l3
@@ -1161,7 +1161,7 @@ scenarios:
     spot:
     - 1
     - 7
-  instruction: Stop the car right next to the silver van.
+  instruction: Pull the car over right next to the silver van.
   targets: []
   max_steps: 150
   type: no-target
@@ -1269,7 +1269,7 @@ scenarios:
     spot:
     - 0
     - 16
-  instruction: You can wait in the space in front of yellow van.
+  instruction: Just pull in in the space in front of yellow van.
   targets: []
   max_steps: 150
   type: no-target
@@ -1308,7 +1308,7 @@ scenarios:
     color: silver
     side: left
     s_m: 65.1
-  instruction: You can park the car directly behind a blue car on the right side.
+  instruction: Find a place to stop for a moment directly behind a blue car on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1351,7 +1351,7 @@ scenarios:
     color: white
     side: right
     s_m: 76.5
-  instruction: Please pull in on the left side of the white car on the right side.
+  instruction: Can you park the car on the left side of the white car on the right side?
   targets:
   - relation: left_of
     landmark: l3
@@ -1405,7 +1405,7 @@ scenarios:
     side: right
     s_m: 46.3
     place: curb
-  instruction: Can you drop me off to the left of a black cone on the right?
+  instruction: Stop the car to the left of a black cone on the right, please.
   targets:
   - relation: left_of
     landmark: l4
@@ -1499,7 +1499,7 @@ scenarios:
     spot:
     - 1
     - 19
-  instruction: Let's wait right next to the red van.
+  instruction: Just pull in right next to the red van.
   targets:
   - relation: next_to
     landmark: l5
@@ -1579,7 +1579,7 @@ scenarios:
     spot:
     - 1
     - 5
-  instruction: Go ahead and pull up alongside a yellow car on the left side.
+  instruction: Alright, pull over alongside a yellow car on the left side now.
   targets:
   - relation: next_to
     landmark: l0
@@ -1640,7 +1640,7 @@ scenarios:
     color: red
     side: right
     s_m: 63.2
-  instruction: Can you pull up on the left side of pedestrian?
+  instruction: I want you to pull over on the left side of pedestrian.
   targets:
   - relation: left_of
     landmark: l3
@@ -1687,7 +1687,7 @@ scenarios:
     side: right
     s_m: 71.4
     place: lane
-  instruction: Can you wait to the left of the cyclist?
+  instruction: I want you to pull in to the left of the cyclist.
   targets:
   - relation: left_of
     landmark: l5
@@ -1745,7 +1745,7 @@ scenarios:
     side: left
     s_m: 45.3
     place: sidewalk
-  instruction: Let's park the car to the left of a car on the right side.
+  instruction: When you can, stop for a moment to the left of a car on the right side.
   targets:
   - relation: left_of
     landmark: l1
@@ -1813,7 +1813,7 @@ scenarios:
     spot:
     - 1
     - 5
-  instruction: You can pull over next to a silver cone.
+  instruction: Find a place to wait next to a silver cone.
   targets: []
   max_steps: 150
   type: no-target
@@ -1867,7 +1867,7 @@ scenarios:
     spot:
     - 0
     - 17
-  instruction: Go ahead and pull in beside the green car on the right.
+  instruction: Okay, pull the car over beside the green car on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -1906,7 +1906,7 @@ scenarios:
     color: red
     side: left
     s_m: 45.7
-  instruction: Please stop alongside the black car.
+  instruction: Can you pull up alongside the black car?
   targets: []
   max_steps: 150
   type: no-target
@@ -1919,38 +1919,57 @@ scenarios:
     s_m: 0.0
   landmarks:
   - id: l0
-    category: van
+    category: pedestrian
     color: blue
-    side: right
-    s_m: 54.3
-  - id: l1
-    category: cyclist
-    color: green
-    side: right
-    s_m: 71.5
+    side: left
+    s_m: 71.8
     place: curb
-  - id: l2
+  - id: l1
     category: car
     color: white
+    side: right
+    s_m: 30.8
+  - id: l2
+    category: cyclist
+    color: blue
     side: left
-    s_m: 36.6
+    s_m: 45.5
+    place: lane
   - id: l3
+    category: car
+    color: yellow
+    side: left
+    s_m: 35.0
+  - id: l4
+    category: pedestrian
+    color: green
+    side: left
+    s_m: 78.7
+    place: curb
+  - id: l5
+    category: pedestrian
+    color: silver
+    side: right
+    s_m: 12.1
+    place: curb
+  - id: l6
     category: pedestrian
     color: black
-    side: right
-    s_m: 29.3
+    side: left
+    s_m: 51.3
+    place: lane
+  - id: l7
+    category: pedestrian
+    color: green
+    side: left
+    s_m: 18.6
     place: curb
-  - id: l4
-    category: van
-    color: blue
-    side: right
-    s_m: 14.0
-  instruction: Pull in next to the blue van on the right side.
+  instruction: Park the car beside the pedestrian in green on the left, please.
   targets:
   - relation: next_to
-    landmark: l0
-  - relation: next_to
     landmark: l4
+  - relation: next_to
+    landmark: l7
   max_steps: 150
   type: multi-target
 - id: core-032
@@ -2002,7 +2021,7 @@ scenarios:
     color: silver
     side: left
     s_m: 78.3
-  instruction: Can you pull in to the right of the silver van?
+  instruction: I want you to park the car to the right of the silver van.
   targets:
   - relation: right_of
     landmark: l3
@@ -2054,7 +2073,7 @@ scenarios:
     spot:
     - 0
     - 7
-  instruction: Drop me off in the spot on the right side of the green car, please.
+  instruction: Let's pull in in the spot on the right side of the green car.
   targets:
   - relation: right_of
     landmark: l3
@@ -2104,7 +2123,7 @@ scenarios:
     spot:
     - 0
     - 6
-  instruction: Drop me off to the left of a pedestrian wearing green on the left side, please.
+  instruction: Go ahead and pull in to the left of a pedestrian wearing green on the left side.
   targets:
   - relation: left_of
     landmark: l4
@@ -2162,7 +2181,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 17.3
-  instruction: You can park the car right behind the pedestrian in yellow.
+  instruction: Find a place to stop for a moment right behind the pedestrian in yellow.
   targets:
   - relation: behind
     landmark: l3
@@ -2178,29 +2197,53 @@ scenarios:
   landmarks:
   - id: l0
     category: car
-    color: red
+    color: black
     side: right
-    s_m: 25.2
+    s_m: 57.5
   - id: l1
     category: car
     color: blue
     side: right
-    s_m: 68.7
+    s_m: 67.5
   - id: l2
     category: cone
-    color: yellow
-    side: left
-    s_m: 14.4
+    color: blue
+    side: right
+    s_m: 76.3
+    place: curb
   - id: l3
-    category: cyclist
-    color: yellow
+    category: cone
+    color: silver
     side: left
-    s_m: 60.9
+    s_m: 16.5
+    place: curb
+  - id: l4
+    category: pedestrian
+    color: green
+    side: left
+    s_m: 75.2
+    place: curb
+  - id: l5
+    category: truck
+    color: red
+    side: right
+    s_m: 47.2
+  - id: l6
+    category: pedestrian
+    color: white
+    side: left
+    s_m: 24.8
     place: sidewalk
-  instruction: Please park the car on the right side of a cone on the left.
+  - id: l7
+    category: pedestrian
+    color: yellow
+    side: right
+    s_m: 63.6
+    place: sidewalk
+  instruction: Just stop for a moment behind the pedestrian in green on the left.
   targets:
-  - relation: right_of
-    landmark: l2
+  - relation: behind
+    landmark: l4
   max_steps: 150
   type: single-target
 - id: core-037
@@ -2243,7 +2286,7 @@ scenarios:
     color: white
     side: right
     s_m: 31.4
-  instruction: I want you to stop right behind the cone.
+  instruction: Let's stop right behind the cone.
   targets:
   - relation: behind
     landmark: l0
@@ -2323,7 +2366,7 @@ scenarios:
     spot:
     - 0
     - 11
-  instruction: Please pull over in the space directly behind a red car on the right.
+  instruction: Can you wait in the space directly behind a red car on the right?
   targets: []
   max_steps: 150
   type: no-target
@@ -2413,7 +2456,7 @@ scenarios:
     spot:
     - 1
     - 16
-  instruction: Go ahead and pull in in the space ahead of the pedestrian in silver.
+  instruction: Alright, park the car in the space ahead of the pedestrian in silver now.
   targets: []
   max_steps: 150
   type: no-target
@@ -2462,7 +2505,7 @@ scenarios:
     side: right
     s_m: 63.0
     place: curb
-  instruction: I want you to drop me off in front of cyclist.
+  instruction: You can pull in in front of cyclist.
   targets: []
   max_steps: 150
   type: no-target
@@ -2511,7 +2554,7 @@ scenarios:
     color: silver
     side: left
     s_m: 58.7
-  instruction: Go ahead and stop to the right of the silver van.
+  instruction: Alright, pull up to the right of the silver van now.
   targets:
   - relation: right_of
     landmark: l4
@@ -2528,49 +2571,61 @@ scenarios:
     s_m: 0.0
   landmarks:
   - id: l0
-    category: car
-    color: blue
+    category: pedestrian
+    color: green
     side: left
-    s_m: 58.7
+    s_m: 51.2
+    place: curb
   - id: l1
     category: car
     color: white
     side: left
-    s_m: 72.9
+    s_m: 36.9
   - id: l2
-    category: cyclist
+    category: pedestrian
+    color: silver
+    side: right
+    s_m: 21.0
+    place: curb
+  - id: l3
+    category: cone
     color: silver
     side: left
-    s_m: 66.5
-    place: lane
-  - id: l3
-    category: car
-    color: blue
-    side: right
-    s_m: 17.0
+    s_m: 79.4
+    place: curb
   - id: l4
-    category: cone
+    category: van
     color: white
     side: right
-    s_m: 25.5
-    place: curb
+    s_m: 59.0
   - id: l5
-    category: car
-    color: yellow
+    category: cone
+    color: blue
     side: left
-    s_m: 19.9
+    s_m: 16.9
+    place: curb
   - id: l6
-    category: cyclist
+    category: car
     color: silver
     side: left
-    s_m: 13.1
-    place: lane
-  instruction: Please park alongside the cyclist in silver.
+    s_m: 56.6
+  - id: l7
+    category: pedestrian
+    color: green
+    side: right
+    s_m: 15.0
+    place: curb
+  - id: l8
+    category: car
+    color: silver
+    side: left
+    s_m: 30.2
+  instruction: I want you to park up right next to the silver car.
   targets:
   - relation: next_to
-    landmark: l2
-  - relation: next_to
     landmark: l6
+  - relation: next_to
+    landmark: l8
   max_steps: 150
   type: multi-target
 - id: core-043
@@ -2629,7 +2684,7 @@ scenarios:
     spot:
     - 1
     - 11
-  instruction: Please park the car beside the silver cone on the left.
+  instruction: Stop for a moment beside the silver cone on the left, please.
   targets:
   - relation: next_to
     landmark: l4
@@ -2685,7 +2740,7 @@ scenarios:
     spot:
     - 1
     - 1
-  instruction: Go ahead and stop the car beside a black car on the right.
+  instruction: Okay, pull the car over beside a black car on the right.
   targets:
   - relation: next_to
     landmark: l3
@@ -2720,7 +2775,7 @@ scenarios:
     color: black
     side: right
     s_m: 78.6
-  instruction: Let's pull over directly behind black car on the right.
+  instruction: When you can, wait directly behind black car on the right.
   targets:
   - relation: behind
     landmark: l3
@@ -2755,7 +2810,7 @@ scenarios:
     color: green
     side: right
     s_m: 38.2
-  instruction: I want you to drop me off next to green car on the right.
+  instruction: You can stop the car next to green car on the right.
   targets:
   - relation: next_to
     landmark: l3
@@ -2791,7 +2846,7 @@ scenarios:
     color: yellow
     side: left
     s_m: 33.0
-  instruction: Drop me off right next to the white cone, please.
+  instruction: Let's pull in right next to the white cone.
   targets:
   - relation: next_to
     landmark: l2
@@ -2877,7 +2932,7 @@ scenarios:
     spot:
     - 1
     - 4
-  instruction: Can you pull over behind the blue van?
+  instruction: Wait behind the blue van, please.
   targets: []
   max_steps: 150
   type: no-target
@@ -2967,7 +3022,7 @@ scenarios:
     spot:
     - 1
     - 9
-  instruction: Go ahead and stop in the space right in front of the cyclist.
+  instruction: Okay, pull up in the space right in front of the cyclist.
   targets: []
   max_steps: 150
   type: no-target
@@ -3001,7 +3056,7 @@ scenarios:
     side: right
     s_m: 62.3
     place: lane
-  instruction: Go ahead and park the car behind the blue car on the right.
+  instruction: Alright, park up behind the blue car on the right now.
   targets: []
   max_steps: 150
   type: no-target
@@ -3045,7 +3100,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 21.4
-  instruction: I want you to pull up to the left of the yellow car.
+  instruction: You can pull over to the left of the yellow car.
   targets:
   - relation: left_of
     landmark: l2
@@ -3113,7 +3168,7 @@ scenarios:
     color: black
     side: right
     s_m: 69.5
-  instruction: Park the car on the left side of the black car on the right, please.
+  instruction: Let's stop for a moment on the left side of the black car on the right.
   targets:
   - relation: left_of
     landmark: l0
@@ -3171,7 +3226,7 @@ scenarios:
     spot:
     - 0
     - 9
-  instruction: You can pull over next to the blue car on the right.
+  instruction: Find a place to drop me off next to the blue car on the right.
   targets:
   - relation: next_to
     landmark: l0
@@ -3251,7 +3306,7 @@ scenarios:
     spot:
     - 0
     - 2
-  instruction: Can you wait beside the van on the right?
+  instruction: I want you to pull in beside the van on the right.
   targets:
   - relation: next_to
     landmark: l9
@@ -3298,7 +3353,7 @@ scenarios:
     side: right
     s_m: 49.8
     place: sidewalk
-  instruction: Go ahead and pull over on the right side of the red car.
+  instruction: Alright, wait on the right side of the red car now.
   targets:
   - relation: right_of
     landmark: l0
@@ -3344,7 +3399,7 @@ scenarios:
     color: black
     side: right
     s_m: 64.6
-  instruction: Please drop me off right behind the pedestrian wearing blue.
+  instruction: Please pull in right behind the pedestrian wearing blue.
   targets:
   - relation: behind
     landmark: l3
@@ -3395,7 +3450,7 @@ scenarios:
     color: green
     side: right
     s_m: 51.8
-  instruction: Please park on the right side of the pedestrian.
+  instruction: Can you park on the right side of the pedestrian?
   targets:
   - relation: right_of
     landmark: l5
@@ -3451,7 +3506,7 @@ scenarios:
     spot:
     - 1
     - 11
-  instruction: You can pull up right behind the cone.
+  instruction: Find a place to pull up right behind the cone.
   targets: []
   max_steps: 150
   type: no-target
@@ -3499,7 +3554,7 @@ scenarios:
     spot:
     - 1
     - 22
-  instruction: Pull up alongside the silver van on the left.
+  instruction: Pull over alongside the silver van on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -3542,7 +3597,7 @@ scenarios:
     color: black
     side: left
     s_m: 29.9
-  instruction: Let's stop directly behind the red truck.
+  instruction: Just pull up directly behind the red truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -3582,7 +3637,7 @@ scenarios:
     side: left
     s_m: 78.7
     place: lane
-  instruction: I want you to drop me off to the right of the pedestrian wearing blue.
+  instruction: You can pull in to the right of the pedestrian wearing blue.
   targets:
   - relation: right_of
     landmark: l3
@@ -3651,7 +3706,7 @@ scenarios:
     color: white
     side: right
     s_m: 40.6
-  instruction: Please park the car beside the white car on the right side.
+  instruction: Can you stop for a moment beside the white car on the right side?
   targets:
   - relation: next_to
     landmark: l8
@@ -3727,7 +3782,7 @@ scenarios:
     spot:
     - 0
     - 5
-  instruction: Stop beside a cyclist in silver.
+  instruction: Pull up beside a cyclist in silver.
   targets:
   - relation: next_to
     landmark: l5
@@ -3831,7 +3886,7 @@ scenarios:
     spot:
     - 0
     - 12
-  instruction: Park beside the black van on the left.
+  instruction: Please park beside the black van on the left.
   targets:
   - relation: next_to
     landmark: l8
@@ -3890,7 +3945,7 @@ scenarios:
     color: green
     side: left
     s_m: 50.8
-  instruction: Please stop alongside the green car on the left.
+  instruction: Please pull up alongside the green car on the left.
   targets:
   - relation: next_to
     landmark: l7
@@ -3950,7 +4005,7 @@ scenarios:
     side: left
     s_m: 21.8
     place: curb
-  instruction: Can you wait on the right side of a pedestrian wearing red on the left?
+  instruction: I want you to drop me off on the right side of a pedestrian wearing red on the left.
   targets:
   - relation: right_of
     landmark: l7
@@ -3997,7 +4052,7 @@ scenarios:
     color: blue
     side: right
     s_m: 33.8
-  instruction: Let's park the car right behind pedestrian.
+  instruction: Just park up right behind pedestrian.
   targets:
   - relation: behind
     landmark: l4
@@ -4071,7 +4126,7 @@ scenarios:
     spot:
     - 0
     - 14
-  instruction: Let's stop the car in the space in front of the pedestrian in red on the right side.
+  instruction: When you can, pull the car over in the space in front of the pedestrian in red on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -4149,7 +4204,7 @@ scenarios:
     spot:
     - 0
     - 9
-  instruction: Go ahead and park ahead of the silver van.
+  instruction: Alright, park ahead of the silver van now.
   targets: []
   max_steps: 150
   type: no-target
@@ -4183,7 +4238,7 @@ scenarios:
     side: right
     s_m: 43.1
     place: lane
-  instruction: Go ahead and stop the car ahead of bus.
+  instruction: Alright, pull the car over ahead of bus now.
   targets: []
   max_steps: 150
   type: no-target
@@ -4237,7 +4292,7 @@ scenarios:
     color: blue
     side: left
     s_m: 74.5
-  instruction: Stop right next to a blue car.
+  instruction: Please pull up right next to a blue car.
   targets:
   - relation: next_to
     landmark: l1
@@ -4310,7 +4365,7 @@ scenarios:
     side: left
     s_m: 16.0
     place: lane
-  instruction: You can park the car beside the pedestrian in green on the left.
+  instruction: Find a place to stop for a moment beside the pedestrian in green on the left.
   targets:
   - relation: next_to
     landmark: l7
@@ -4392,7 +4447,7 @@ scenarios:
     spot:
     - 0
     - 22
-  instruction: Go ahead and park the car beside a white car on the left.
+  instruction: Okay, stop for a moment beside a white car on the left.
   targets:
   - relation: next_to
     landmark: l3
@@ -4407,93 +4462,51 @@ scenarios:
     s_m: 0.0
   landmarks:
   - id: l0
-    category: car
-    color: green
-    spot:
-    - 0
-    - 5
-  - id: l1
-    category: car
-    color: black
-    spot:
-    - 0
-    - 15
-  - id: l2
-    category: car
-    color: blue
-    spot:
-    - 0
-    - 1
-  - id: l3
     category: van
-    color: blue
-    spot:
-    - 0
-    - 20
-  - id: l4
-    category: van
-    color: white
-    spot:
-    - 0
-    - 12
-  - id: l5
-    category: car
-    color: silver
-    spot:
-    - 1
-    - 10
-  - id: l6
-    category: car
-    color: green
-    spot:
-    - 1
-    - 4
-  - id: l7
-    category: van
-    color: silver
-    spot:
-    - 1
-    - 14
-  - id: l8
-    category: cone
-    color: silver
-    spot:
-    - 0
-    - 2
-  - id: l9
-    category: car
-    color: blue
-    spot:
-    - 1
-    - 17
-  - id: l10
-    category: car
     color: yellow
     spot:
     - 1
-    - 6
-  - id: l11
+    - 3
+  - id: l1
     category: car
-    color: green
+    color: white
+    spot:
+    - 1
+    - 14
+  - id: l2
+    category: car
+    color: silver
     spot:
     - 0
     - 22
-  - id: l12
-    category: pedestrian
-    color: red
-    spot:
-    - 1
-    - 9
-  - id: l13
+  - id: l3
     category: car
-    color: red
+    color: silver
     spot:
     - 1
+    - 12
+  - id: l4
+    category: car
+    color: yellow
+    spot:
+    - 0
     - 8
-  instruction: Go ahead and stop the car beside blue car on the left side.
+  - id: l5
+    category: van
+    color: green
+    spot:
+    - 0
+    - 17
+  - id: l6
+    category: pedestrian
+    color: yellow
+    spot:
+    - 1
+    - 20
+  instruction: When you can, park alongside the yellow van on the right side.
   targets:
   - relation: next_to
-    landmark: l2
+    landmark: l0
   max_steps: 150
   type: single-target
 - id: core-075
@@ -4526,7 +4539,7 @@ scenarios:
     side: left
     s_m: 46.0
     place: sidewalk
-  instruction: Park the car beside the cyclist wearing green on the left side.
+  instruction: Stop for a moment beside the cyclist wearing green on the left side.
   targets:
   - relation: next_to
     landmark: l1
@@ -4560,9 +4573,9 @@ scenarios:
     color: green
     side: right
     s_m: 78.2
-  instruction: Can you pull up right behind blue cone on the left side?
+  instruction: You can wait to the right of a blue cone on the left.
   targets:
-  - relation: behind
+  - relation: right_of
     landmark: l2
   max_steps: 150
   type: single-target
@@ -4623,7 +4636,7 @@ scenarios:
     side: right
     s_m: 54.7
     place: sidewalk
-  instruction: You can pull over to the right of the white car.
+  instruction: Just wait to the right of the white car.
   targets:
   - relation: right_of
     landmark: l5
@@ -4691,7 +4704,7 @@ scenarios:
     spot:
     - 0
     - 4
-  instruction: Please stop the car ahead of the red car.
+  instruction: Can you park up ahead of the red car?
   targets: []
   max_steps: 150
   type: no-target
@@ -4799,7 +4812,7 @@ scenarios:
     spot:
     - 1
     - 15
-  instruction: Please drop me off next to the pedestrian wearing black.
+  instruction: Can you pull in next to the pedestrian wearing black?
   targets: []
   max_steps: 150
   type: no-target
@@ -4848,7 +4861,7 @@ scenarios:
     color: black
     side: left
     s_m: 18.6
-  instruction: Please pull in right behind the green car on the right side.
+  instruction: Can you pull the car over right behind the green car on the right side?
   targets: []
   max_steps: 150
   type: no-target
@@ -4898,7 +4911,7 @@ scenarios:
     color: white
     side: right
     s_m: 29.2
-  instruction: Park right next to a white car on the right, please.
+  instruction: Go ahead and stop right next to a white car on the right.
   targets:
   - relation: next_to
     landmark: l1
@@ -4957,7 +4970,7 @@ scenarios:
     side: right
     s_m: 41.7
     place: curb
-  instruction: Can you wait right next to the cyclist in black on the right?
+  instruction: Pull in right next to the cyclist in black on the right, please.
   targets:
   - relation: next_to
     landmark: l5
@@ -5045,7 +5058,7 @@ scenarios:
     spot:
     - 1
     - 14
-  instruction: I want you to park right next to a black car on the left side.
+  instruction: Okay, park right next to a black car on the left side.
   targets:
   - relation: next_to
     landmark: l0
@@ -5137,7 +5150,7 @@ scenarios:
     spot:
     - 1
     - 18
-  instruction: Please pull in beside a silver van on the right side.
+  instruction: Can you park the car beside a silver van on the right side?
   targets:
   - relation: next_to
     landmark: l6
@@ -5177,7 +5190,7 @@ scenarios:
     color: blue
     side: right
     s_m: 52.6
-  instruction: Can you wait to the right of car on the left?
+  instruction: I want you to drop me off to the right of car on the left.
   targets:
   - relation: right_of
     landmark: l3
@@ -5240,7 +5253,7 @@ scenarios:
     color: black
     side: right
     s_m: 34.5
-  instruction: I want you to pull up on the left side of the black car.
+  instruction: Let's pull over on the left side of the black car.
   targets:
   - relation: left_of
     landmark: l8
@@ -5299,7 +5312,7 @@ scenarios:
     color: silver
     side: right
     s_m: 33.3
-  instruction: Go ahead and pull over on the right side of the pedestrian wearing white on the left side.
+  instruction: Okay, wait on the right side of the pedestrian wearing white on the left side.
   targets:
   - relation: right_of
     landmark: l3
@@ -5397,7 +5410,7 @@ scenarios:
     spot:
     - 0
     - 9
-  instruction: You can wait alongside the cyclist wearing silver.
+  instruction: Find a place to pull in alongside the cyclist wearing silver.
   targets: []
   max_steps: 150
   type: no-target
@@ -5457,7 +5470,7 @@ scenarios:
     spot:
     - 1
     - 9
-  instruction: You can park the car alongside the pedestrian wearing silver on the right side.
+  instruction: Find a place to park up alongside the pedestrian wearing silver on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -5510,7 +5523,7 @@ scenarios:
     side: right
     s_m: 59.0
     place: curb
-  instruction: I want you to drop me off right next to cyclist wearing blue.
+  instruction: You can stop the car right next to cyclist wearing blue.
   targets: []
   max_steps: 150
   type: no-target
@@ -5560,7 +5573,7 @@ scenarios:
     color: blue
     side: right
     s_m: 75.4
-  instruction: Stop the car right behind the blue car.
+  instruction: Pull the car over right behind the blue car.
   targets:
   - relation: behind
     landmark: l0
@@ -5612,7 +5625,7 @@ scenarios:
     color: red
     side: right
     s_m: 30.5
-  instruction: I want you to pull up alongside the red van on the right.
+  instruction: You can pull over alongside the red van on the right.
   targets:
   - relation: next_to
     landmark: l1
@@ -5670,7 +5683,7 @@ scenarios:
     spot:
     - 1
     - 8
-  instruction: Go ahead and park the car next to a blue van on the left.
+  instruction: Okay, stop for a moment next to a blue van on the left.
   targets:
   - relation: next_to
     landmark: l1
@@ -5686,92 +5699,56 @@ scenarios:
   landmarks:
   - id: l0
     category: car
-    color: blue
-    spot:
-    - 0
-    - 22
-  - id: l1
-    category: car
-    color: white
+    color: silver
     spot:
     - 0
     - 23
-  - id: l2
-    category: cyclist
-    color: silver
-    spot:
-    - 0
-    - 5
-  - id: l3
-    category: car
-    color: yellow
-    spot:
-    - 0
-    - 1
-  - id: l4
-    category: car
-    color: silver
-    spot:
-    - 0
-    - 21
-  - id: l5
-    category: car
-    color: red
-    spot:
-    - 1
-    - 17
-  - id: l6
-    category: car
-    color: blue
-    spot:
-    - 0
-    - 20
-  - id: l7
-    category: car
-    color: white
-    spot:
-    - 1
-    - 14
-  - id: l8
-    category: van
-    color: black
-    spot:
-    - 0
-    - 3
-  - id: l9
-    category: car
-    color: red
-    spot:
-    - 1
-    - 12
-  - id: l10
+  - id: l1
     category: cone
     color: red
     spot:
+    - 0
     - 1
-    - 23
-  - id: l11
+  - id: l2
     category: car
-    color: yellow
+    color: blue
     spot:
     - 1
-    - 13
-  - id: l12
+    - 14
+  - id: l3
+    category: van
+    color: green
+    spot:
+    - 0
+    - 10
+  - id: l4
+    category: cone
+    color: blue
+    spot:
+    - 0
+    - 4
+  - id: l5
     category: car
-    color: yellow
+    color: green
+    spot:
+    - 1
+    - 6
+  - id: l6
+    category: car
+    color: black
     spot:
     - 1
     - 8
-  - id: l13
+  - id: l7
     category: cyclist
-    color: silver
+    color: green
     spot:
-    - 0
-    - 16
-  instruction: Drop me off beside the yellow car on the left side, please.
+    - 1
+    - 9
+  instruction: Go ahead and pull over in the space directly behind a blue car on the right side.
   targets:
-  - relation: next_to
-    landmark: l3
+  - relation: behind
+    landmark: l2
   max_steps: 150
   type: single-target
 - id: core-095
@@ -5825,7 +5802,7 @@ scenarios:
     color: silver
     side: left
     s_m: 18.9
-  instruction: Please stop the car to the right of the red car on the left side.
+  instruction: Please park up to the right of the red car on the left side.
   targets:
   - relation: right_of
     landmark: l1
@@ -5887,7 +5864,7 @@ scenarios:
     side: right
     s_m: 31.4
     place: curb
-  instruction: Can you drop me off right next to the green car?
+  instruction: I want you to stop the car right next to the green car.
   targets:
   - relation: next_to
     landmark: l2
@@ -5943,7 +5920,7 @@ scenarios:
     color: white
     side: left
     s_m: 24.0
-  instruction: You can drop me off directly behind the bus.
+  instruction: Just stop the car directly behind the bus.
   targets:
   - relation: behind
     landmark: l1
@@ -6011,7 +5988,7 @@ scenarios:
     spot:
     - 0
     - 4
-  instruction: I want you to wait right next to the blue car on the right side.
+  instruction: You can drop me off right next to the blue car on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -6083,7 +6060,7 @@ scenarios:
     spot:
     - 1
     - 5
-  instruction: Please pull over in the spot ahead of the cyclist in blue.
+  instruction: Can you wait in the spot ahead of the cyclist in blue?
   targets: []
   max_steps: 150
   type: no-target
@@ -6118,7 +6095,7 @@ scenarios:
     side: right
     s_m: 11.9
     place: curb
-  instruction: Please pull in right in front of the car.
+  instruction: Park the car right in front of the car, please.
   targets: []
   max_steps: 150
   type: no-target
@@ -6172,7 +6149,7 @@ scenarios:
     color: black
     side: right
     s_m: 60.1
-  instruction: You can pull up to the left of the black car.
+  instruction: Find a place to pull over to the left of the black car.
   targets:
   - relation: left_of
     landmark: l1
@@ -6222,7 +6199,7 @@ scenarios:
     side: left
     s_m: 44.4
     place: sidewalk
-  instruction: Pull in in front of the cyclist in red on the left, please.
+  instruction: I want you to park the car in front of the cyclist in red on the left.
   targets:
   - relation: in_front_of
     landmark: l1
@@ -6322,7 +6299,7 @@ scenarios:
     spot:
     - 0
     - 5
-  instruction: Can you pull over alongside the green van on the left side?
+  instruction: I want you to wait alongside the green van on the left side.
   targets:
   - relation: next_to
     landmark: l13
@@ -6420,7 +6397,7 @@ scenarios:
     spot:
     - 1
     - 1
-  instruction: Let's stop the car alongside red cone.
+  instruction: Just park up alongside red cone.
   targets:
   - relation: next_to
     landmark: l7
@@ -6460,7 +6437,7 @@ scenarios:
     side: left
     s_m: 23.7
     place: curb
-  instruction: Stop the car alongside the black van on the right.
+  instruction: Please park up alongside the black van on the right.
   targets:
   - relation: next_to
     landmark: l0
@@ -6517,7 +6494,7 @@ scenarios:
     color: black
     side: left
     s_m: 11.7
-  instruction: Go ahead and pull over on the left side of a red cone on the right side.
+  instruction: Alright, wait on the left side of a red cone on the right side now.
   targets:
   - relation: left_of
     landmark: l2
@@ -6563,7 +6540,7 @@ scenarios:
     side: left
     s_m: 45.6
     place: curb
-  instruction: Let's pull over alongside the pedestrian.
+  instruction: Just wait alongside the pedestrian.
   targets:
   - relation: next_to
     landmark: l1
@@ -6631,7 +6608,7 @@ scenarios:
     spot:
     - 1
     - 2
-  instruction: You can stop the car behind the cyclist in blue.
+  instruction: Find a place to pull the car over behind the cyclist in blue.
   targets: []
   max_steps: 150
   type: no-target
@@ -6715,7 +6692,7 @@ scenarios:
     spot:
     - 0
     - 12
-  instruction: Stop beside a red cone, please.
+  instruction: Go ahead and stop beside a red cone.
   targets: []
   max_steps: 150
   type: no-target
@@ -6760,7 +6737,7 @@ scenarios:
     side: left
     s_m: 62.8
     place: curb
-  instruction: Park the car behind a blue car on the right side, please.
+  instruction: Let's stop for a moment behind a blue car on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -6803,7 +6780,7 @@ scenarios:
     color: black
     side: right
     s_m: 17.0
-  instruction: Let's park the car to the left of the black car on the right.
+  instruction: Just stop for a moment to the left of the black car on the right.
   targets:
   - relation: left_of
     landmark: l0
@@ -6848,7 +6825,7 @@ scenarios:
     color: silver
     side: left
     s_m: 69.0
-  instruction: You can wait to the right of the silver van on the left side.
+  instruction: Find a place to drop me off to the right of the silver van on the left side.
   targets:
   - relation: right_of
     landmark: l0
@@ -6918,7 +6895,7 @@ scenarios:
     spot:
     - 0
     - 22
-  instruction: Drop me off alongside the white car.
+  instruction: Stop the car alongside the white car.
   targets:
   - relation: next_to
     landmark: l0
@@ -6998,7 +6975,7 @@ scenarios:
     spot:
     - 0
     - 2
-  instruction: Can you park the car behind a white car on the left side?
+  instruction: I want you to stop for a moment behind a white car on the left side.
   targets:
   - relation: behind
     landmark: l6
@@ -7045,7 +7022,7 @@ scenarios:
     side: left
     s_m: 79.2
     place: curb
-  instruction: I want you to stop the car behind the cyclist on the left.
+  instruction: You can park up behind the cyclist on the left.
   targets:
   - relation: behind
     landmark: l5
@@ -7107,7 +7084,7 @@ scenarios:
     color: blue
     side: left
     s_m: 56.7
-  instruction: You can drop me off in front of the pedestrian on the left side.
+  instruction: Find a place to stop the car in front of the pedestrian on the left side.
   targets:
   - relation: in_front_of
     landmark: l1
@@ -7142,7 +7119,7 @@ scenarios:
     color: blue
     side: right
     s_m: 63.8
-  instruction: Wait alongside the silver car, please.
+  instruction: Let's drop me off alongside the silver car.
   targets:
   - relation: next_to
     landmark: l0
@@ -7216,7 +7193,7 @@ scenarios:
     spot:
     - 1
     - 18
-  instruction: Go ahead and park right in front of white cone.
+  instruction: Okay, park right in front of white cone.
   targets: []
   max_steps: 150
   type: no-target
@@ -7306,7 +7283,7 @@ scenarios:
     spot:
     - 1
     - 0
-  instruction: Please stop the car right behind the pedestrian wearing blue on the right side.
+  instruction: Please park up right behind the pedestrian wearing blue on the right side.
   targets: []
   max_steps: 150
   type: no-target

@@ -11,62 +11,62 @@ scenarios:
   landmarks:
   - id: l0
     category: car
-    color: blue
-    spot:
-    - 0
-    - 14
-  - id: l1
-    category: van
-    color: blue
-    spot:
-    - 1
-    - 22
-  - id: l2
-    category: car
-    color: white
-    spot:
-    - 1
-    - 16
-  - id: l3
-    category: cyclist
     color: green
     spot:
     - 0
-    - 12
-  - id: l4
-    category: car
-    color: yellow
-    spot:
-    - 1
-    - 12
-  - id: l5
+    - 10
+  - id: l1
     category: car
     color: black
     spot:
-    - 0
-    - 21
-  - id: l6
-    category: car
+    - 1
+    - 2
+  - id: l2
+    category: van
     color: silver
     spot:
     - 0
-    - 19
+    - 17
+  - id: l3
+    category: pedestrian
+    color: yellow
+    spot:
+    - 0
+    - 23
+  - id: l4
+    category: car
+    color: blue
+    spot:
+    - 0
+    - 5
+  - id: l5
+    category: car
+    color: green
+    spot:
+    - 0
+    - 6
+  - id: l6
+    category: car
+    color: green
+    spot:
+    - 0
+    - 4
   - id: l7
     category: car
     color: silver
     spot:
     - 0
-    - 10
+    - 13
   - id: l8
-    category: car
-    color: red
+    category: pedestrian
+    color: silver
     spot:
     - 0
-    - 1
-  instruction: I want you to pull up next to red car.
+    - 19
+  instruction: Okay, pull in alongside black car on the right side.
   targets:
   - relation: next_to
-    landmark: l8
+    landmark: l1
   max_steps: 150
   type: single-target
 - id: goal-reach-001
@@ -104,7 +104,7 @@ scenarios:
     color: white
     side: right
     s_m: 48.0
-  instruction: Go ahead and stop right next to the cone on the right.
+  instruction: Okay, pull up right next to the cone on the right.
   targets:
   - relation: next_to
     landmark: l3
@@ -167,7 +167,7 @@ scenarios:
     side: left
     s_m: 14.0
     place: sidewalk
-  instruction: You can stop alongside black van on the left.
+  instruction: Find a place to stop alongside black van on the left.
   targets:
   - relation: next_to
     landmark: l2
@@ -271,7 +271,7 @@ scenarios:
     spot:
     - 0
     - 9
-  instruction: Can you stop beside the yellow van on the right?
+  instruction: Pull up beside the yellow van on the right, please.
   targets:
   - relation: next_to
     landmark: l2
@@ -330,7 +330,7 @@ scenarios:
     side: right
     s_m: 15.7
     place: curb
-  instruction: Let's wait to the left of pedestrian in black on the right.
+  instruction: When you can, drop me off to the left of pedestrian in black on the right.
   targets:
   - relation: left_of
     landmark: l5
@@ -393,7 +393,7 @@ scenarios:
     color: red
     side: right
     s_m: 42.4
-  instruction: Go ahead and park to the left of the red car on the right side.
+  instruction: Okay, park to the left of the red car on the right side.
   targets:
   - relation: left_of
     landmark: l8
@@ -455,7 +455,7 @@ scenarios:
     spot:
     - 1
     - 16
-  instruction: Go ahead and drop me off in the space right behind the van on the left.
+  instruction: Alright, pull in in the space right behind the van on the left now.
   targets:
   - relation: behind
     landmark: l1
@@ -490,7 +490,7 @@ scenarios:
     color: yellow
     side: left
     s_m: 12.0
-  instruction: Go ahead and stop the car directly behind a pedestrian.
+  instruction: Alright, pull the car over directly behind a pedestrian now.
   targets:
   - relation: behind
     landmark: l0
@@ -525,7 +525,7 @@ scenarios:
     color: black
     side: left
     s_m: 65.7
-  instruction: Please stop the car directly behind the black car on the left side.
+  instruction: Can you pull the car over directly behind the black car on the left side?
   targets:
   - relation: behind
     landmark: l3
@@ -596,52 +596,48 @@ scenarios:
     s_m: 0.0
   landmarks:
   - id: l0
-    category: pedestrian
-    color: yellow
-    side: left
-    s_m: 47.9
+    category: cone
+    color: silver
+    side: right
+    s_m: 54.3
     place: curb
   - id: l1
     category: pedestrian
     color: white
-    side: right
-    s_m: 79.7
-    place: curb
+    side: left
+    s_m: 36.8
+    place: lane
   - id: l2
     category: pedestrian
-    color: red
+    color: black
     side: right
-    s_m: 65.9
+    s_m: 19.1
     place: curb
   - id: l3
     category: car
-    color: black
-    side: right
-    s_m: 58.1
+    color: red
+    side: left
+    s_m: 32.5
   - id: l4
-    category: car
-    color: white
-    side: right
-    s_m: 20.0
+    category: van
+    color: green
+    side: left
+    s_m: 15.5
   - id: l5
-    category: truck
+    category: pedestrian
     color: black
     side: left
-    s_m: 65.8
+    s_m: 41.7
+    place: curb
   - id: l6
-    category: cone
-    color: green
-    side: right
-    s_m: 33.7
-  - id: l7
-    category: car
-    color: yellow
-    side: right
-    s_m: 12.2
-  instruction: Please drop me off right next to the yellow car on the right.
+    category: bus
+    color: white
+    side: left
+    s_m: 65.7
+  instruction: Let's wait beside green van.
   targets:
   - relation: next_to
-    landmark: l7
+    landmark: l4
   max_steps: 150
   type: single-target
 - id: goal-reach-011
@@ -697,7 +693,7 @@ scenarios:
     side: right
     s_m: 16.4
     place: curb
-  instruction: Please pull in beside the van.
+  instruction: Can you park the car beside the van?
   targets:
   - relation: next_to
     landmark: l4
@@ -800,7 +796,7 @@ scenarios:
     side: right
     s_m: 32.5
     place: lane
-  instruction: Wait right next to the pedestrian on the right side.
+  instruction: Drop me off right next to the pedestrian on the right side.
   targets:
   - relation: next_to
     landmark: l3
@@ -859,7 +855,7 @@ scenarios:
     side: left
     s_m: 73.9
     place: sidewalk
-  instruction: You can drop me off beside the cyclist in silver.
+  instruction: Just pull in beside the cyclist in silver.
   targets:
   - relation: next_to
     landmark: l0
@@ -915,7 +911,7 @@ scenarios:
     spot:
     - 1
     - 15
-  instruction: Park the car right behind the pedestrian wearing yellow on the left.
+  instruction: Stop for a moment right behind the pedestrian wearing yellow on the left.
   targets:
   - relation: behind
     landmark: l1
@@ -958,7 +954,7 @@ scenarios:
     side: right
     s_m: 77.3
     place: lane
-  instruction: Can you wait directly behind the cyclist wearing green on the right side?
+  instruction: Drop me off directly behind the cyclist wearing green on the right side, please.
   targets:
   - relation: behind
     landmark: l0
@@ -998,7 +994,7 @@ scenarios:
     color: blue
     side: right
     s_m: 54.5
-  instruction: Go ahead and pull in directly behind a car on the right side.
+  instruction: Okay, park the car directly behind a car on the right side.
   targets:
   - relation: behind
     landmark: l4
@@ -1078,7 +1074,7 @@ scenarios:
     spot:
     - 0
     - 6
-  instruction: I want you to pull up right next to a black car.
+  instruction: You can pull over right next to a black car.
   targets:
   - relation: next_to
     landmark: l7
@@ -1125,7 +1121,7 @@ scenarios:
     side: right
     s_m: 43.0
     place: curb
-  instruction: Go ahead and drop me off to the left of a silver cone.
+  instruction: Okay, stop the car to the left of a silver cone.
   targets:
   - relation: left_of
     landmark: l1
@@ -1172,7 +1168,7 @@ scenarios:
     side: right
     s_m: 61.1
     place: lane
-  instruction: Can you pull over to the left of a red car?
+  instruction: Wait to the left of a red car, please.
   targets:
   - relation: left_of
     landmark: l3
@@ -1240,7 +1236,7 @@ scenarios:
     spot:
     - 0
     - 15
-  instruction: I want you to stop the car beside the yellow car on the left.
+  instruction: Let's pull the car over beside the yellow car on the left.
   targets:
   - relation: next_to
     landmark: l3
@@ -1288,7 +1284,7 @@ scenarios:
     side: right
     s_m: 70.1
     place: curb
-  instruction: I want you to drop me off to the right of a pedestrian wearing yellow.
+  instruction: You can pull in to the right of a pedestrian wearing yellow.
   targets:
   - relation: right_of
     landmark: l3
@@ -1347,7 +1343,7 @@ scenarios:
     side: left
     s_m: 76.6
     place: curb
-  instruction: You can pull in to the left of the black cone.
+  instruction: Find a place to park the car to the left of the black cone.
   targets:
   - relation: left_of
     landmark: l1
@@ -1433,7 +1429,7 @@ scenarios:
     spot:
     - 0
     - 21
-  instruction: Go ahead and drop me off beside the silver cone on the left.
+  instruction: Alright, stop the car beside the silver cone on the left now.
   targets:
   - relation: next_to
     landmark: l4
@@ -1495,7 +1491,7 @@ scenarios:
     side: right
     s_m: 13.9
     place: curb
-  instruction: Please pull in behind a pedestrian in blue on the right side.
+  instruction: Can you park the car behind a pedestrian in blue on the right side?
   targets:
   - relation: behind
     landmark: l6
@@ -1530,7 +1526,7 @@ scenarios:
     color: blue
     side: left
     s_m: 71.1
-  instruction: Go ahead and stop behind the silver cone on the left.
+  instruction: Alright, stop behind the silver cone on the left now.
   targets:
   - relation: behind
     landmark: l2
@@ -1610,7 +1606,7 @@ scenarios:
     spot:
     - 0
     - 11
-  instruction: Let's stop beside white van.
+  instruction: When you can, pull up beside white van.
   targets:
   - relation: next_to
     landmark: l2
@@ -1667,7 +1663,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 62.9
-  instruction: Can you stop the car in front of the cyclist in green on the right side?
+  instruction: Park up in front of the cyclist in green on the right side, please.
   targets:
   - relation: in_front_of
     landmark: l1
@@ -1707,7 +1703,7 @@ scenarios:
     color: white
     side: right
     s_m: 23.3
-  instruction: Please park the car beside red cone.
+  instruction: Can you stop for a moment beside red cone?
   targets:
   - relation: next_to
     landmark: l0
@@ -1723,80 +1719,86 @@ scenarios:
   landmarks:
   - id: l0
     category: car
-    color: silver
-    spot:
-    - 1
-    - 19
-  - id: l1
-    category: car
-    color: yellow
-    spot:
-    - 1
-    - 0
-  - id: l2
-    category: van
-    color: silver
-    spot:
-    - 0
-    - 22
-  - id: l3
-    category: car
-    color: blue
-    spot:
-    - 0
-    - 0
-  - id: l4
-    category: car
-    color: blue
-    spot:
-    - 0
-    - 1
-  - id: l5
-    category: cyclist
-    color: blue
-    spot:
-    - 0
-    - 7
-  - id: l6
-    category: pedestrian
-    color: yellow
-    spot:
-    - 0
-    - 15
-  - id: l7
-    category: cyclist
     color: white
     spot:
     - 0
-    - 5
-  - id: l8
+    - 20
+  - id: l1
+    category: cone
+    color: green
+    spot:
+    - 0
+    - 6
+  - id: l2
+    category: van
+    color: black
+    spot:
+    - 0
+    - 2
+  - id: l3
     category: car
+    color: yellow
+    spot:
+    - 0
+    - 11
+  - id: l4
+    category: car
+    color: silver
+    spot:
+    - 0
+    - 16
+  - id: l5
+    category: van
     color: black
     spot:
     - 1
+    - 12
+  - id: l6
+    category: car
+    color: white
+    spot:
+    - 1
     - 14
+  - id: l7
+    category: cone
+    color: black
+    spot:
+    - 1
+    - 16
+  - id: l8
+    category: van
+    color: white
+    spot:
+    - 1
+    - 0
   - id: l9
-    category: van
-    color: yellow
+    category: car
+    color: silver
     spot:
-    - 1
-    - 20
-  - id: l10
-    category: van
-    color: red
-    spot:
-    - 1
+    - 0
     - 17
-  - id: l11
+  - id: l10
     category: car
     color: green
     spot:
     - 1
-    - 8
-  instruction: I want you to pull up alongside the yellow car on the right.
+    - 5
+  - id: l11
+    category: car
+    color: yellow
+    spot:
+    - 1
+    - 2
+  - id: l12
+    category: van
+    color: red
+    spot:
+    - 1
+    - 23
+  instruction: Let's stop for a moment beside the yellow car on the right.
   targets:
   - relation: next_to
-    landmark: l1
+    landmark: l11
   max_steps: 150
   type: single-target
 - id: goal-reach-031
@@ -1856,7 +1858,7 @@ scenarios:
     color: blue
     side: right
     s_m: 29.5
-  instruction: Wait behind the blue bus, please.
+  instruction: Let's drop me off behind the blue bus.
   targets:
   - relation: behind
     landmark: l8
@@ -1897,7 +1899,7 @@ scenarios:
     side: right
     s_m: 29.8
     place: curb
-  instruction: Go ahead and pull in directly behind the yellow cone.
+  instruction: Okay, pull the car over directly behind the yellow cone.
   targets:
   - relation: behind
     landmark: l4
@@ -1977,7 +1979,7 @@ scenarios:
     spot:
     - 1
     - 7
-  instruction: Stop right next to the cyclist wearing red on the right.
+  instruction: Pull up right next to the cyclist wearing red on the right.
   targets:
   - relation: next_to
     landmark: l10
@@ -2019,7 +2021,7 @@ scenarios:
     side: left
     s_m: 15.2
     place: lane
-  instruction: Please drop me off behind the cyclist on the right.
+  instruction: Pull in behind the cyclist on the right, please.
   targets:
   - relation: behind
     landmark: l3
@@ -2056,7 +2058,7 @@ scenarios:
     side: left
     s_m: 26.6
     place: curb
-  instruction: Please pull up directly behind a pedestrian on the right side.
+  instruction: Pull over directly behind a pedestrian on the right side, please.
   targets:
   - relation: behind
     landmark: l1
@@ -2142,7 +2144,7 @@ scenarios:
     spot:
     - 1
     - 0
-  instruction: Pull up in the spot to the left of the pedestrian in black on the left side, please.
+  instruction: Go ahead and pull over in the spot to the left of the pedestrian in black on the left side.
   targets:
   - relation: left_of
     landmark: l3
@@ -2203,7 +2205,7 @@ scenarios:
     color: yellow
     side: left
     s_m: 52.6
-  instruction: Pull up next to the yellow van on the left side, please.
+  instruction: Go ahead and pull over next to the yellow van on the left side.
   targets:
   - relation: next_to
     landmark: l8
@@ -2245,7 +2247,7 @@ scenarios:
     side: right
     s_m: 42.2
     place: curb
-  instruction: Please park the car behind the silver car on the left side.
+  instruction: Can you park up behind the silver car on the left side?
   targets:
   - relation: behind
     landmark: l0
@@ -2307,7 +2309,7 @@ scenarios:
     spot:
     - 0
     - 13
-  instruction: Please stop the car directly behind a white car on the left side.
+  instruction: Please park up directly behind a white car on the left side.
   targets:
   - relation: behind
     landmark: l2

@@ -45,7 +45,7 @@ scenarios:
     spot:
     - 0
     - 17
-  instruction: Please stop the car in the space ahead of a black car.
+  instruction: Please park up in the space ahead of a black car.
   targets: []
   max_steps: 150
   type: no-target
@@ -91,7 +91,7 @@ scenarios:
     side: right
     s_m: 10.9
     place: sidewalk
-  instruction: Go ahead and wait behind the red van.
+  instruction: Alright, pull in behind the red van now.
   targets: []
   max_steps: 150
   type: no-target
@@ -130,7 +130,7 @@ scenarios:
     side: left
     s_m: 65.5
     place: curb
-  instruction: Go ahead and pull up right behind the silver cone on the left.
+  instruction: Okay, pull over right behind the silver cone on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -178,7 +178,7 @@ scenarios:
     color: green
     side: left
     s_m: 79.0
-  instruction: Let's wait right in front of the green car on the left.
+  instruction: When you can, pull in right in front of the green car on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -218,7 +218,7 @@ scenarios:
     color: blue
     side: left
     s_m: -9.95469460244236
-  instruction: Go ahead and stop in front of the pedestrian wearing blue on the left.
+  instruction: Alright, stop in front of the pedestrian wearing blue on the left now.
   targets: []
   max_steps: 150
   type: no-target
@@ -258,7 +258,7 @@ scenarios:
     color: yellow
     side: left
     s_m: 5.797161447981317
-  instruction: Stop directly behind the yellow car on the left, please.
+  instruction: Go ahead and pull up directly behind the yellow car on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -303,7 +303,7 @@ scenarios:
     side: right
     s_m: 59.50492109792853
     place: lane
-  instruction: I want you to stop alongside the white cone on the right.
+  instruction: Let's stop alongside the white cone on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -365,7 +365,7 @@ scenarios:
     side: left
     s_m: 21.9
     place: sidewalk
-  instruction: Go ahead and stop behind the pedestrian in white.
+  instruction: Okay, pull up behind the pedestrian in white.
   targets: []
   max_steps: 150
   type: no-target
@@ -400,7 +400,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 58.6
-  instruction: Let's park right behind yellow truck.
+  instruction: When you can, stop right behind yellow truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -466,7 +466,7 @@ scenarios:
     spot:
     - 0
     - 18
-  instruction: Can you park the car in the space ahead of the yellow car on the right?
+  instruction: I want you to stop for a moment in the space ahead of the yellow car on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -513,7 +513,7 @@ scenarios:
     color: green
     side: right
     s_m: 10.7
-  instruction: Please park beside the green car on the right.
+  instruction: Park beside the green car on the right, please.
   targets: []
   max_steps: 150
   type: no-target
@@ -552,7 +552,7 @@ scenarios:
     color: white
     side: right
     s_m: -13.10052586589127
-  instruction: Let's pull up right next to the pedestrian wearing white on the right.
+  instruction: When you can, pull over right next to the pedestrian wearing white on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -589,7 +589,7 @@ scenarios:
     color: yellow
     side: right
     s_m: 6.370725161061293
-  instruction: Go ahead and stop in front of a pedestrian in yellow on the right.
+  instruction: Alright, stop in front of a pedestrian in yellow on the right now.
   targets: []
   max_steps: 150
   type: no-target
@@ -623,7 +623,7 @@ scenarios:
     side: right
     s_m: 59.749455778978515
     place: lane
-  instruction: Can you park the car beside red cone on the right side?
+  instruction: I want you to stop for a moment beside red cone on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -684,7 +684,7 @@ scenarios:
     side: left
     s_m: 67.5
     place: curb
-  instruction: Let's stop ahead of white cone.
+  instruction: When you can, stop ahead of white cone.
   targets: []
   max_steps: 150
   type: no-target
@@ -732,7 +732,7 @@ scenarios:
     spot:
     - 1
     - 9
-  instruction: You can wait right in front of a cyclist.
+  instruction: Just drop me off right in front of a cyclist.
   targets: []
   max_steps: 150
   type: no-target
@@ -790,7 +790,7 @@ scenarios:
     side: right
     s_m: 62.9
     place: curb
-  instruction: Can you stop alongside the silver cone on the left side?
+  instruction: I want you to stop alongside the silver cone on the left side.
   targets: []
   max_steps: 150
   type: no-target
@@ -838,7 +838,7 @@ scenarios:
     color: white
     side: right
     s_m: 34.0
-  instruction: Pull in behind a white van on the right side, please.
+  instruction: Go ahead and park the car behind a white van on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -875,7 +875,7 @@ scenarios:
     color: red
     side: right
     s_m: -12.896932572738105
-  instruction: Can you drop me off directly behind a pedestrian in red on the right?
+  instruction: I want you to pull in directly behind a pedestrian in red on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -914,7 +914,7 @@ scenarios:
     color: black
     side: right
     s_m: 5.654174415845381
-  instruction: Let's park right behind the black van on the right side.
+  instruction: Just park right behind the black van on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -953,7 +953,7 @@ scenarios:
     side: left
     s_m: 36.94456041572127
     place: lane
-  instruction: I want you to stop the car right in front of white cone on the left side.
+  instruction: Let's pull the car over right in front of white cone on the left side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1001,7 +1001,7 @@ scenarios:
     spot:
     - 0
     - 21
-  instruction: You can pull up in the spot in front of the yellow car.
+  instruction: Find a place to pull over in the spot in front of the yellow car.
   targets: []
   max_steps: 150
   type: no-target
@@ -1045,7 +1045,7 @@ scenarios:
     color: silver
     side: right
     s_m: 65.4
-  instruction: Wait next to the silver truck, please.
+  instruction: Go ahead and pull in next to the silver truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -1100,7 +1100,7 @@ scenarios:
     side: left
     s_m: 53.6
     place: sidewalk
-  instruction: Park the car beside the pedestrian wearing red on the right side.
+  instruction: Please park up beside the pedestrian wearing red on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1147,7 +1147,7 @@ scenarios:
     color: white
     side: left
     s_m: 40.9
-  instruction: Pull in right behind the white car on the left.
+  instruction: Pull the car over right behind the white car on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -1187,7 +1187,7 @@ scenarios:
     color: silver
     side: right
     s_m: -10.485776906435305
-  instruction: Can you drop me off right in front of silver car on the right?
+  instruction: I want you to pull in right in front of silver car on the right.
   targets: []
   max_steps: 150
   type: no-target
@@ -1226,7 +1226,7 @@ scenarios:
     color: green
     side: left
     s_m: 5.827909225059884
-  instruction: Let's park next to a green car on the left.
+  instruction: When you can, stop next to a green car on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -1270,7 +1270,7 @@ scenarios:
     side: left
     s_m: 50.82125902504607
     place: lane
-  instruction: Can you pull up directly behind a silver cone on the left?
+  instruction: Pull up directly behind a silver cone on the left, please.
   targets: []
   max_steps: 150
   type: no-target
@@ -1314,7 +1314,7 @@ scenarios:
     color: white
     side: left
     s_m: 16.7
-  instruction: Park in front of a pedestrian wearing red, please.
+  instruction: Let's park in front of a pedestrian wearing red.
   targets: []
   max_steps: 150
   type: no-target
@@ -1373,7 +1373,7 @@ scenarios:
     color: white
     side: right
     s_m: 50.6
-  instruction: You can park beside truck.
+  instruction: Just park beside truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -1457,7 +1457,7 @@ scenarios:
     spot:
     - 0
     - 17
-  instruction: Stop right behind the black cone on the right side.
+  instruction: Pull up right behind the black cone on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1507,7 +1507,7 @@ scenarios:
     color: black
     side: left
     s_m: 79.2
-  instruction: Go ahead and wait behind the black car on the left.
+  instruction: Alright, pull in behind the black car on the left now.
   targets: []
   max_steps: 150
   type: no-target
@@ -1548,7 +1548,7 @@ scenarios:
     color: red
     side: right
     s_m: -14.87201413167653
-  instruction: Drop me off right in front of a red car on the right side.
+  instruction: Pull in right in front of a red car on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1588,7 +1588,7 @@ scenarios:
     color: yellow
     side: left
     s_m: 6.952332737886312
-  instruction: Can you stop right behind the yellow car on the left?
+  instruction: I want you to stop right behind the yellow car on the left.
   targets: []
   max_steps: 150
   type: no-target
@@ -1632,7 +1632,7 @@ scenarios:
     side: right
     s_m: 65.08398716194952
     place: lane
-  instruction: Can you stop the car directly behind the white cone on the right side?
+  instruction: I want you to pull the car over directly behind the white cone on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1693,7 +1693,7 @@ scenarios:
     color: black
     side: right
     s_m: 15.8
-  instruction: Go ahead and pull over in front of white car.
+  instruction: Okay, drop me off in front of white car.
   targets: []
   max_steps: 150
   type: no-target
@@ -1783,7 +1783,7 @@ scenarios:
     spot:
     - 0
     - 14
-  instruction: Please pull up in the space behind a cone.
+  instruction: Pull over in the space behind a cone, please.
   targets: []
   max_steps: 150
   type: no-target
@@ -1826,7 +1826,7 @@ scenarios:
     color: green
     side: left
     s_m: 13.9
-  instruction: Stop the car right behind the green van on the right side.
+  instruction: Please park up right behind the green van on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1873,7 +1873,7 @@ scenarios:
     color: blue
     side: right
     s_m: 25.9
-  instruction: I want you to drop me off behind the blue car on the right side.
+  instruction: You can pull in behind the blue car on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1910,7 +1910,7 @@ scenarios:
     color: blue
     side: left
     s_m: -7.070404680527229
-  instruction: I want you to pull over directly behind a pedestrian in blue on the left side.
+  instruction: Let's wait directly behind a pedestrian in blue on the left side.
   targets: []
   max_steps: 150
   type: no-target
@@ -1948,7 +1948,7 @@ scenarios:
     color: blue
     side: right
     s_m: 4.884217381938843
-  instruction: Go ahead and park the car in front of the pedestrian in blue on the right.
+  instruction: Alright, park up in front of the pedestrian in blue on the right now.
   targets: []
   max_steps: 150
   type: no-target
@@ -1983,7 +1983,7 @@ scenarios:
     side: left
     s_m: 47.245624869741455
     place: lane
-  instruction: I want you to pull up in front of the yellow cone on the left.
+  instruction: Let's pull up in front of the yellow cone on the left.
   targets: []
   max_steps: 150
   type: no-target

@@ -41,7 +41,7 @@ scenarios:
     color: black
     side: right
     s_m: 28.4
-  instruction: I want you to pull up on the right side of the green van.
+  instruction: You can pull over on the right side of the green van.
   targets:
   - relation: right_of
     landmark: l1
@@ -109,7 +109,7 @@ scenarios:
     spot:
     - 0
     - 0
-  instruction: Pull up right behind the yellow van, please.
+  instruction: Go ahead and pull over right behind the yellow van.
   targets:
   - relation: behind
     landmark: l5
@@ -161,7 +161,7 @@ scenarios:
     color: black
     side: right
     s_m: 71.2
-  instruction: You can pull in right next to black truck on the right side.
+  instruction: Find a place to park the car right next to black truck on the right side.
   targets: []
   max_steps: 150
   type: no-target
@@ -213,7 +213,7 @@ scenarios:
     side: left
     s_m: 29.5
     place: curb
-  instruction: Park the car directly behind the pedestrian wearing yellow.
+  instruction: Park up directly behind the pedestrian wearing yellow.
   targets:
   - relation: behind
     landmark: l4
@@ -301,7 +301,7 @@ scenarios:
     spot:
     - 1
     - 3
-  instruction: Can you wait behind the green van?
+  instruction: I want you to pull in behind the green van.
   targets: []
   max_steps: 150
   type: no-target
@@ -357,7 +357,7 @@ scenarios:
     side: left
     s_m: 64.1
     place: curb
-  instruction: You can stop the car on the left side of the white cone on the right side.
+  instruction: Just pull the car over on the left side of the white cone on the right side.
   targets:
   - relation: left_of
     landmark: l2
@@ -455,7 +455,7 @@ scenarios:
     spot:
     - 1
     - 20
-  instruction: I want you to pull up beside the red van on the right side.
+  instruction: Let's pull over beside the red van on the right side.
   targets:
   - relation: next_to
     landmark: l4
@@ -515,7 +515,7 @@ scenarios:
     color: white
     side: right
     s_m: 13.8
-  instruction: Stop next to the truck, please.
+  instruction: Let's pull up next to the truck.
   targets: []
   max_steps: 150
   type: no-target
@@ -551,7 +551,7 @@ scenarios:
     side: left
     s_m: 60.5
     place: curb
-  instruction: Let's stop right behind the pedestrian on the right side.
+  instruction: Just pull up right behind the pedestrian on the right side.
   targets:
   - relation: behind
     landmark: l1
@@ -649,7 +649,7 @@ scenarios:
     spot:
     - 1
     - 8
-  instruction: Can you park the car right next to the blue car on the left side?
+  instruction: I want you to stop for a moment right next to the blue car on the left side.
   targets:
   - relation: next_to
     landmark: l7
