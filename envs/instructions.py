@@ -81,9 +81,9 @@ class Descriptor:
 
 VERBS = {
     "base": ("park", "stop", "pull up", "pull over", "wait", "drop me off", "pull in", "stop the car",
-             "park the car"),
+             "park the car", "pull the car over", "park up", "stop for a moment"),
     "paraphrase": ("bring the car to a halt", "come to a stop", "let me out", "set me down", "halt",
-                   "bring us to a standstill"),
+                   "bring us to a standstill", "pause", "let us off"),
 }
 
 RELATION_PHRASES = {
@@ -106,7 +106,7 @@ RELATION_PHRASES = {
 CATEGORY_PHRASES = {
     "base": {"car": ("car",), "truck": ("truck",), "bus": ("bus",), "van": ("van",),
              "pedestrian": ("pedestrian",), "cyclist": ("cyclist",), "cone": ("cone",)},
-    "paraphrase": {"car": ("automobile", "sedan"), "truck": ("lorry",), "bus": ("coach",), "van": ("minivan",),
+    "paraphrase": {"car": ("automobile", "sedan", "hatchback"), "truck": ("lorry",), "bus": ("coach",), "van": ("minivan",),
                    "pedestrian": ("person", "passer-by"), "cyclist": ("bike rider", "bicycle rider"),
                    "cone": ("traffic cone", "pylon")},
 }
@@ -131,10 +131,11 @@ SIDE_PHRASES = {
 
 # place phrases; "parked" / "stationary" go before the noun, the others after it
 PLACE_PHRASES = {
-    "base": {"parked": ("parked",), "road": ("on the road", "in the street"), "curb": ("on the curb",),
+    "base": {"parked": ("parked",), "road": ("on the road", "in the street"), "curb": ("on the curb", "by the curb"),
              "sidewalk": ("on the sidewalk",), "bay": ("in a parking bay",)},
-    "paraphrase": {"parked": ("stationary",), "road": ("in the roadway",), "curb": ("at the kerb",),
-                   "sidewalk": ("on the pavement",), "bay": ("in a parking space",)},
+    "paraphrase": {"parked": ("stationary",), "road": ("in the roadway", "in the carriageway"),
+                   "curb": ("at the kerb",), "sidewalk": ("on the pavement", "on the footpath"),
+                   "bay": ("in a parking space",)},
 }
 PRE_PLACES = ("parked",)
 
@@ -154,6 +155,11 @@ TEMPLATES = {
         "Go ahead and {verb} {rel} {lm}.",
         "Let's {verb} {rel} {lm}.",
         "You can {verb} {rel} {lm}.",
+        "Okay, {verb} {rel} {lm}.",
+        "Alright, {verb} {rel} {lm} now.",
+        "When you can, {verb} {rel} {lm}.",
+        "Just {verb} {rel} {lm}.",
+        "Find a place to {verb} {rel} {lm}.",
     ),
     "paraphrase": (
         "Could you {verb} {rel} {lm}?",
@@ -165,6 +171,9 @@ TEMPLATES = {
         "Once you reach {lm}, {verb} {rel} it.",
         "Time to {verb}: {rel} {lm}.",
         "{Rel} {lm} - {verb} there.",
+        "Please could you {verb} {rel} {lm}?",
+        "{Verb} {rel} {lm} if you would.",
+        "Head for {lm} and {verb} {rel} it.",
     ),
 }
 
@@ -216,6 +225,14 @@ def template_fragments(phrasing: str) -> tuple[str, ...]:
             if re.search(r"[a-z]", p):
                 frags.append(p)
     return tuple(dict.fromkeys(frags))
+
+
+def template_pattern(template: str) -> re.Pattern:
+    """A regex matching every sentence a template can produce (slots are
+    wildcards): tells whether a text was made by that template."""
+    parts = re.split(r"(\{[A-Za-z]+\})", template)
+    rx = "".join(".+?" if re.fullmatch(r"\{[A-Za-z]+\}", p) else re.escape(p) for p in parts)
+    return re.compile(rf"^{rx}$", re.IGNORECASE)
 
 
 def _check_phrasing(phrasing: str) -> None:
@@ -321,7 +338,7 @@ def _phrase_table(kind: dict[str, dict]) -> list[tuple[str, object]]:
                 prev = table.setdefault(p.lower(), value)
                 if prev != value:
                     raise AssertionError(f"phrase {p!r} means both {prev!r} and {value!r}")
-    return sorted(table.items(), key=lambda kv: (-len(kv[0]), kv[0]))
+    return [(p, v, _pattern(p)) for p, v in sorted(table.items(), key=lambda kv: (-len(kv[0]), kv[0]))]
 
 
 class _Tables:
@@ -337,8 +354,9 @@ class _Tables:
                 "side": _phrase_table(SIDE_PHRASES),
                 "place": _phrase_table(PLACE_PHRASES),
                 "ordinal": _phrase_table(ORDINAL_PHRASES),
-                "filler": sorted({(p, "filler") for ps in list(VERBS.values()) + list(BAY_FILLERS.values())
-                                  for p in ps}, key=lambda kv: (-len(kv[0]), kv[0])),
+                "filler": [(p, "filler", _pattern(p)) for p in sorted(
+                    {p for ps in list(VERBS.values()) + list(BAY_FILLERS.values()) for p in ps},
+                    key=lambda p: (-len(p), p))],
             }
         return cls._built
 
@@ -359,8 +377,7 @@ def _take(text: str, table, kind: str, required: bool):
     """Find the phrases of one kind (longest first) and blank them out; return
     (value or None, text). Two different values is an error."""
     found = []
-    for phrase, value in table:
-        pat = _pattern(phrase)
+    for phrase, value, pat in table:
         while True:
             m = pat.search(text)
             if m is None:

@@ -1,0 +1,137 @@
+"""`sim-eval dataset ...` and `sim-eval bench dataset`: argument parsing only;
+the work is in sim_eval.dataset.
+
+    sim-eval dataset --split train|val|test|test-paraphrase [--n N] [--seed S] --out DIR
+                     [--resolution WxH] [--mix TYPE=SHARE,...] [--workers K] [--overwrite] [--quiet]
+    sim-eval dataset stats DIR [--json]
+    sim-eval bench dataset [--n N] [--workers K] [--resolution WxH] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _user_error():
+    from sim_eval.cli import UserError
+    return UserError
+
+
+def _int(name: str, minimum: int | None = None):
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected an integer") from None
+        if minimum is not None and v < minimum:
+            what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            raise argparse.ArgumentTypeError(f"{name} {v}: must be {what}")
+        return v
+    return conv
+
+
+def cmd_dataset(args) -> int:
+    from sim_eval import dataset
+    UserError = _user_error()
+    if args.action:
+        if args.action[0] != "stats" or len(args.action) != 2:
+            raise UserError(f"unknown dataset action {' '.join(args.action)!r}; use: sim-eval dataset stats DIR, "
+                            "or sim-eval dataset --split S --out DIR")
+        try:
+            st = dataset.dataset_stats(args.action[1])
+        except dataset.DatasetError as exc:
+            raise UserError(str(exc)) from None
+        print(json.dumps(st) if args.json else dataset.format_stats(st))
+        return 0
+    if args.split is None:
+        raise UserError("--split is required (train, val, test, test-paraphrase)")
+    if args.out is None:
+        raise UserError("--out DIR is required")
+    try:
+        summary = dataset.export_dataset(args.out, args.split, args.n, seed=args.seed, resolution=args.resolution,
+                                         mix=args.mix, workers=args.workers, overwrite=args.overwrite,
+                                         quiet=args.quiet or args.json)
+    except dataset.DatasetError as exc:
+        raise UserError(str(exc)) from None
+    if args.json:
+        print(json.dumps(summary))
+    elif not args.quiet:
+        types = ", ".join(f"{k}: {v}" for k, v in summary["types"].items())
+        print(f"wrote {summary['n']} {summary['split']} samples ({types}) to {summary['out']} "
+              f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s)")
+    return 0
+
+
+def add_dataset_parser(sub) -> argparse.ArgumentParser:
+    """Register `dataset` on the CLI's subparsers."""
+    from envs.samples import SPLITS
+    d = sub.add_parser("dataset", help="export the GRiN-Sim benchmark (or: dataset stats DIR)",
+                       description="Export a GRiN-Sim split: images, depth and road maps, COCO-style "
+                                   "annotations. `sim-eval dataset stats DIR` prints its statistics.")
+    d.add_argument("action", nargs="*", metavar="stats DIR", help="print the statistics of an exported directory")
+    d.add_argument("--split", choices=SPLITS, default=None)
+    d.add_argument("--n", type=_int("--n", 1), default=None,
+                   help="samples (default: GRiN-Drive's size: train 14973, val 1413, test 758)")
+    d.add_argument("--seed", type=_int("--seed", 0), default=0)
+    d.add_argument("--out", default=None, help="output directory (must not exist or be empty)")
+    d.add_argument("--resolution", default="640x360", help="WxH (default 640x360; 1600x900 like the paper)")
+    d.add_argument("--mix", default=None,
+                   help="type shares, e.g. no-target=0.34,single-target=0.44,multi-target=0.22 (the default)")
+    d.add_argument("--workers", type=_int("--workers", 1), default=1, help="processes (order and output unchanged)")
+    d.add_argument("--overwrite", action="store_true", help="replace an existing dataset directory")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(fn=cmd_dataset)
+    return d
+
+
+def bench_dataset_args(args) -> dict:
+    from sim_eval import dataset
+    UserError = _user_error()
+    n = getattr(args, "n", None) or 400
+    try:
+        return dataset.bench_dataset(n=n, workers=getattr(args, "workers", None) or 1,
+                                     resolution=getattr(args, "resolution", None))
+    except dataset.DatasetError as exc:
+        raise UserError(str(exc)) from None
+
+
+def add_bench_dataset(bench_parser: argparse.ArgumentParser) -> None:
+    """Teach the `bench` subcommand `dataset`: extends its `what` choices and
+    options, and dispatches to bench_dataset (other benchmarks unchanged)."""
+    for action in bench_parser._actions:
+        if action.dest == "what" and action.choices is not None and "dataset" not in action.choices:
+            action.choices = list(action.choices) + ["dataset"]
+    known = set(bench_parser._option_string_actions)   # options another benchmark may already define
+    if "--n" not in known:
+        bench_parser.add_argument("--n", type=_int("--n", 1), default=None, help="dataset: samples (default 400)")
+    if "--workers" not in known:
+        bench_parser.add_argument("--workers", type=_int("--workers", 1), default=1, help="dataset: processes")
+    if "--resolution" not in known:
+        bench_parser.add_argument("--resolution", default="640x360", help="dataset: WxH")
+    previous = bench_parser.get_default("fn")
+
+    def fn(args) -> int:
+        if args.what != "dataset":
+            return previous(args)
+        result = bench_dataset_args(args)
+        if args.json:
+            print(json.dumps(result))
+        else:
+            for k, v in result.items():
+                print(f"{k:32s} {v}")
+        return 0
+
+    bench_parser.set_defaults(fn=fn)
+
+
+def register(sub, bench_parser: argparse.ArgumentParser | None = None) -> None:
+    """Both hooks at once (what sim_eval.cli.build_parser calls)."""
+    add_dataset_parser(sub)
+    if bench_parser is not None:
+        add_bench_dataset(bench_parser)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use: sim-eval dataset ...")
