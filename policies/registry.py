@@ -45,6 +45,11 @@ def _baseline(cls_name: str) -> Factory:
     return make
 
 
+def _mllm(checkpoint: str | None = None, **kw) -> Policy:
+    from policies.mllm import make_mllm
+    return make_mllm(checkpoint, **kw)
+
+
 def default_registry() -> PolicyRegistry:
     reg = PolicyRegistry()
     reg.register("oracle", _baseline("OraclePolicy"), "ground-truth polygons (reads GT): the upper bound")
@@ -53,6 +58,10 @@ def default_registry() -> PolicyRegistry:
     reg.register("random", _baseline("RandomPolicy"), "seeded random existence and region")
     reg.register("gt-existence+lane", _baseline("GTExistenceLanePolicy"),
                  "oracle existence (reads GT) with the fixed lane region")
+    from policies.gennav import lazy_factory
+    reg.register("gennav", lazy_factory("gennav"), "GENNAV, fast default (shipped checkpoint)")
+    reg.register("gennav-paper", lazy_factory("gennav-paper"), "GENNAV, paper-faithful configuration")
+    reg.register("mllm", _mllm, "a VLM over an OpenAI-compatible API (the paper's MLLM prompts)")
     return reg
 
 

@@ -101,3 +101,71 @@ def bench_loop(policy_name: str = "gennav", suite: str = "smoke", episodes: int 
             "time_split_percent": s["time_split"], "policy_ms_per_frame": s["policy_ms_per_frame"],
             "goal_reach_rate": s["goal_reach_rate"], "decline_rate": s["decline_rate"],
             "collision_rate": s["collision_rate"], "wall_s": round(wall, 2)}
+
+
+def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,
+                       checkpoint: str | None = None, workers=(1, 2), backend: str = "both",
+                       address: str | None = None) -> dict:
+    """Closed-loop episodes/min per worker count, on local processes and/or Ray.
+
+    Start-up is reported apart and not counted in episodes_per_min: for local,
+    the worker processes importing and building the policy (`worker_startup_s`);
+    for Ray, starting or joining Ray (`startup_s`) and its actors building the
+    policy (`worker_startup_s`). `speedup` is the last count over the first;
+    `same_outcomes` whether every count gave the same outcome counts."""
+    import os
+    import tempfile
+
+    from sim_eval.backends import BackendError, EpisodeJob, PolicySpec, run_parallel
+    from sim_eval.backends.local import ProcessBackend
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.run import load_episodes
+    from sim_eval.suites import suite_path
+    if backend not in ("local", "ray", "both"):
+        raise BackendError(f"--backend {backend!r}: allowed: local, ray, both")
+    counts = [int(n) for n in workers]
+    specs = load_episodes(suite_path(suite), episodes)
+    pspec = PolicySpec(policy_name, checkpoint)
+    pspec.check()
+    cfg = LoopConfig()
+    out: dict = {"policy": policy_name, "suite": suite, "episodes": len(specs), "workers": counts,
+                 "cpus": os.cpu_count(), "load_avg_1min_before": round(os.getloadavg()[0], 2)}
+    for name in (["local", "ray"] if backend == "both" else [backend]):
+        res: dict = {}
+        owns = False
+        if name == "ray":
+            from sim_eval.backends.ray_backend import NOT_INSTALLED, RayBackend, import_ray, init_ray
+            try:
+                import_ray()
+            except BackendError:
+                if backend == "both":
+                    out["ray"] = {"error": NOT_INSTALLED}
+                    continue
+                raise
+            owns, init_s = init_ray(address)
+            res["startup_s"] = round(init_s, 2)
+        outcomes = []
+        try:
+            for n in counts:
+                be = ProcessBackend(n) if name == "local" else RayBackend(n, address)
+                try:
+                    started = be.start(EpisodeJob(pspec, cfg))
+                    with tempfile.TemporaryDirectory() as d:
+                        t = time.perf_counter()
+                        s = run_parallel(specs, pspec, d, backend=be, cfg=cfg, quiet=True)
+                        wall = time.perf_counter() - t
+                finally:
+                    be.close()
+                res[str(n)] = round(60.0 * len(specs) / wall, 2)
+                res.setdefault("wall_s", {})[str(n)] = round(wall, 2)
+                res.setdefault("worker_startup_s", {})[str(n)] = round(started, 2)
+                outcomes.append(s["outcomes"])
+        finally:
+            if owns:
+                import_ray().shutdown()
+        if len(counts) > 1:
+            res["speedup"] = round(res[str(counts[-1])] / res[str(counts[0])], 2)
+        res["same_outcomes"] = all(o == outcomes[0] for o in outcomes)
+        out[name] = res
+    out["load_avg_1min_after"] = round(os.getloadavg()[0], 2)
+    return out

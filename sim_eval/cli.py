@@ -40,6 +40,10 @@ def _cmd_bench(args) -> int:
         if args.frames <= 0:
             raise UserError(f"--frames {args.frames}: must be a positive integer")
         result = bench.bench_render(frames=args.frames)
+    elif args.what == "loop" and getattr(args, "workers", None):   # --workers 1,2: scaling on local and/or Ray
+        result = bench.bench_loop_scaling(getattr(args, "policy", None) or "gennav", args.suite, args.episodes,
+                                          getattr(args, "checkpoint", None), workers=_workers_list(args.workers),
+                                          backend=args.backend or "both", address=args.ray_address)
     elif args.what == "loop":
         result = bench.bench_loop(getattr(args, "policy", None) or "gennav", args.suite, args.episodes,
                                   getattr(args, "checkpoint", None))
@@ -64,13 +68,19 @@ def _quiet_sdl() -> None:
 
 def _policy(args):
     from policies.registry import make_policy
+    return make_policy(args.policy, checkpoint=args.checkpoint, **_policy_options(args))
+
+
+def _policy_options(args) -> dict:
     opts = {}
     for kv in getattr(args, "policy_opt", None) or []:
         if "=" not in kv:
             raise UserError(f"--policy-opt {kv!r}: expected KEY=VALUE")
         k, v = kv.split("=", 1)
         opts[k] = _parse_value(v)
-    return make_policy(args.policy, checkpoint=args.checkpoint, **opts)
+    if getattr(args, "mllm_format", None):   # --mllm-format is the mllm policy's `format` option
+        opts["format"] = args.mllm_format
+    return opts
 
 
 def _parse_value(v: str):
@@ -94,15 +104,118 @@ def _positive(name):
     return conv
 
 
+def _policy_spec(args):
+    """The policy by name and options, for workers to build (sim_eval.backends)."""
+    from sim_eval.backends import PolicySpec
+    return PolicySpec(args.policy, args.checkpoint, _policy_options(args))
+
+
+def _parallel(args) -> bool:
+    """Whether --backend / --workers ask for sim_eval.backends; checks them
+    (Ray installed, --ray-address reachable) in one line before any work."""
+    from sim_eval.backends import check_backend
+    check_backend(args.backend, args.workers, args.ray_address)
+    return args.backend != "local" or (args.workers or 1) > 1
+
+
+def _workers_list(text) -> list[int]:
+    if isinstance(text, int):
+        return [text]
+    out = []
+    for part in str(text).split(","):
+        try:
+            v = int(part)
+        except ValueError:
+            raise UserError(f"--workers {text!r}: expected positive integers, e.g. 1,2") from None
+        if v <= 0:
+            raise UserError(f"--workers {v}: must be a positive integer")
+        out.append(v)
+    return out
+
+
+def _add_backend_args(parser, what: str = "episodes") -> None:
+    parser.add_argument("--backend", choices=["local", "ray"], default="local",
+                        help=f"where {what} run: local (in-process, or --workers processes) or ray")
+    parser.add_argument("--workers", type=_positive("--workers"), default=None,
+                        help="worker processes / Ray actors (local default 1 = in-process; ray: the cluster's CPUs)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="join this Ray cluster (HOST:PORT, ray://HOST:10001, auto); default: start a local Ray")
+
+
+def _add_dataset_backend(sub) -> None:
+    """`dataset --backend ray [--ray-address ADDR]`; its --workers is its own
+    (default 1 for local; for ray, the cluster's CPUs)."""
+    d = sub.choices.get("dataset")
+    if d is None or "--backend" in d._option_string_actions:
+        return
+    d.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local (--workers processes) or ray (workers send the files back; the driver writes them)")
+    d.add_argument("--ray-address", default=None, metavar="ADDR", help="join this Ray cluster (with --backend ray)")
+    d.set_defaults(workers=None)
+    previous = d.get_default("fn")
+
+    def fn(args) -> int:
+        from sim_eval.backends import check_backend
+        check_backend(args.backend, args.workers, args.ray_address)
+        if args.backend == "local" or args.action:
+            args.workers = args.workers or 1
+            return previous(args)
+        from sim_eval.backends import export_dataset_parallel
+        from sim_eval.dataset import DatasetError
+        if args.split is None:
+            raise UserError("--split is required (train, val, test, test-paraphrase)")
+        if args.out is None:
+            raise UserError("--out DIR is required")
+        try:
+            summary = export_dataset_parallel(args.out, args.split, args.n, seed=args.seed, resolution=args.resolution,
+                                              mix=args.mix, backend="ray", workers=args.workers,
+                                              overwrite=args.overwrite, quiet=args.quiet or args.json,
+                                              address=args.ray_address)
+        except DatasetError as exc:
+            raise UserError(str(exc)) from None
+        if args.json:
+            print(json.dumps(summary))
+        elif not args.quiet:
+            print(f"wrote {summary['n']} {summary['split']} samples to {summary['out']} in {summary['seconds']:.1f} s "
+                  f"({summary['samples_per_s']} samples/s)")
+        return 0
+
+    d.set_defaults(fn=fn)
+
+
+def _bench_workers_compat(b) -> None:
+    """`bench --workers` is a list (loop: 1,2); other benchmarks take one count."""
+    previous = b.get_default("fn")
+
+    def fn(args) -> int:
+        if args.what != "loop" and isinstance(getattr(args, "workers", None), str):
+            counts = _workers_list(args.workers)
+            if len(counts) != 1:
+                raise UserError(f"--workers {args.workers}: bench {args.what} takes one count")
+            args.workers = counts[0]
+        return previous(args)
+
+    b.set_defaults(fn=fn)
+
+
 def _cmd_eval(args) -> int:
     from sim_eval.eval_data import eval_samples
     from sim_eval.evaluate import evaluate, format_breakdown, format_table
     if (args.data is None) == (args.split is None):
         raise UserError("give exactly one of --data DIR or --split S (with --n N --seed K)")
-    policy = _policy(args)
-    samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
-                                  resolution=args.resolution)
-    summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json)
+    if _parallel(args):   # --workers N / --backend ray: sim_eval.backends (same rows and summary)
+        from sim_eval.backends import evaluate_parallel
+        summary = evaluate_parallel(_policy_spec(args), args.out, data=args.data, split=args.split, n=args.n,
+                                    seed=args.seed, resolution=args.resolution, backend=args.backend,
+                                    workers=args.workers, resume=args.resume, quiet=args.quiet or args.json,
+                                    address=args.ray_address)
+        policy = argparse.Namespace(name=summary.get("policy"))
+    else:
+        policy = _policy(args)
+        getattr(policy, "health_check", lambda: None)()   # e.g. an MLLM server: fail in one line, before any sample
+        samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
+                                      resolution=args.resolution)
+        summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -116,11 +229,18 @@ def _cmd_run(args) -> int:
     from sim_eval.closed_loop import LoopConfig
     from sim_eval.run import format_summary, load_episodes, run_suite
     from sim_eval.suites import suite_path
+    parallel = _parallel(args)   # --workers N / --backend ray: checked before anything else
     path = suite_path(args.suite)
     specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
-    policy = _policy(args)
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout)
-    summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json)
+    if parallel:   # each worker builds the policy once (and health-checks it) before any episode
+        from sim_eval.backends import run_parallel
+        summary = run_parallel(specs, _policy_spec(args), args.out, backend=args.backend, workers=args.workers,
+                               resume=args.resume, cfg=cfg, quiet=args.quiet or args.json, address=args.ray_address)
+    else:
+        policy = _policy(args)
+        getattr(policy, "health_check", lambda: None)()   # fail in one line, before any episode
+        summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -150,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--policy", required=True)
     e.add_argument("--checkpoint", default=None)
     e.add_argument("--policy-opt", action="append", metavar="KEY=VALUE", help="policy option (repeatable)")
+    e.add_argument("--mllm-format", choices=["bbox", "polygon"], default=None, help="mllm policy: the paper's prompt")
     e.add_argument("--data", default=None, help="an exported dataset directory")
     e.add_argument("--split", default=None, help="generate in memory: train|val|test|test-paraphrase")
     e.add_argument("--n", type=_positive("--n"), default=None)
@@ -159,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--resume", action="store_true")
     e.add_argument("--json", action="store_true", help="print the summary object on stdout")
     e.add_argument("--quiet", action="store_true")
+    _add_backend_args(e, "samples")
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
@@ -166,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--policy", required=True)
     rn.add_argument("--checkpoint", default=None)
     rn.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")
+    rn.add_argument("--mllm-format", choices=["bbox", "polygon"], default=None, help="mllm policy: the paper's prompt")
     rn.add_argument("--out", required=True)
     rn.add_argument("--episodes", type=_positive("--episodes"), default=None, help="only the first N episodes")
     rn.add_argument("--resume", action="store_true", help="skip episodes already in results.jsonl")
@@ -174,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--policy-timeout", type=float, default=30.0, help="seconds per policy call")
     rn.add_argument("--json", action="store_true")
     rn.add_argument("--quiet", action="store_true")
+    _add_backend_args(rn)
     rn.set_defaults(fn=_cmd_run)
 
     b = sub.add_parser("bench", help="speed benchmarks")
@@ -182,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--suite", default="smoke", help="loop: suite name or file")
     b.add_argument("--episodes", type=_positive("--episodes"), default=None, help="loop: first N episodes")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--workers", default=None, metavar="N[,N...]",
+                   help="loop: worker counts to compare (e.g. 1,2) on --backend; dataset: processes")
+    b.add_argument("--backend", choices=["local", "ray", "both"], default=None, help="loop --workers: default both")
+    b.add_argument("--ray-address", default=None, metavar="ADDR", help="loop --workers: join this Ray cluster")
     b.set_defaults(fn=_cmd_bench)
     from sim_eval.cli_train import add_bench_model, add_gennav_eval_parser, add_train_parser
     add_bench_model(b)
@@ -189,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_gennav_eval_parser(sub)
     from sim_eval.cli_dataset import register as register_dataset
     register_dataset(sub, b)
+    _add_dataset_backend(sub)
+    _bench_workers_compat(b)
+    from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
     return p
 
 

@@ -23,6 +23,7 @@ from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.evaluate import EvalSample, make_observation
+from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
 
 OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
@@ -125,7 +126,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
                            "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
-                           "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3)})
+                           "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
+                           "pred_polygons": row_polygons(pred.polygons)})
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []))
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])

@@ -73,9 +73,11 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
     """One row: the policy's answer scored against the sample's ground truth."""
     obs, sx, sy = make_observation(sample, policy)
     t = time.perf_counter()
+    extra = {}   # per-sample record of adapters (e.g. the MLLM's status and raw answer)
     try:
         pred = policy.predict(obs)
         ms = (time.perf_counter() - t) * 1000
+        extra = {k: v for k, v in (getattr(pred, "meta", None) or {}).items() if k.startswith("mllm_") or k == "raw"}
         if sx != 1.0 or sy != 1.0:
             pred = pred.scaled(sx, sy)
         fields, _ = score(pred, sample.gt_mask, sample.gt_exists)
@@ -90,7 +92,7 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
         fields["traceback"] = tb[-2000:]
     return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": sample.instruction,
             "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error,
-            "pred_polygons": polys, **fields}
+            "pred_polygons": polys, **extra, **fields}
 
 
 def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:

@@ -122,6 +122,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
     truncate_partial_last_line(results)
     done_rows, _ = read_rows(results)
     done = {r["id"] for r in done_rows}
+    from sim_eval.report.runs import save_scenarios; save_scenarios(out, specs, cfg)  # noqa: E702 (for reports/replay)
     from tqdm import tqdm
     import concurrent.futures as futures
     pool = futures.ThreadPoolExecutor(max_workers=1) if cfg.policy_timeout_s else None

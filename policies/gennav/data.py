@@ -274,7 +274,7 @@ def fit_rects_from_samples(samples, cfg: ModelConfig) -> np.ndarray:
 
 
 def prepare_split_stores(out: str | Path, cfg: ModelConfig, splits: dict[str, int], seed: int = 0,
-                         workers: int = 2, fit_n: int = 1500, rects: np.ndarray | None = None,
+                         workers: int = 2, fit_n: int = 2000, rects: np.ndarray | None = None,
                          progress: bool = True) -> dict[str, Store]:
     """Generate the GRiN-Sim splits with envs.samples and write one store per split.
     LDPM rectangles are fitted on the first `fit_n` training samples' landmark boxes."""

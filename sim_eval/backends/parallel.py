@@ -1,0 +1,300 @@
+"""Runs on a backend: `run_parallel` (closed-loop suites), `evaluate_parallel`
+(open-loop samples), `export_dataset_parallel` (GRiN-Sim export).
+
+The driver is the only writer: rows arrive in completion order and are
+appended to results.jsonl as they come (flushed and fsynced), each key once;
+keys already in the file are not even dispatched (`resume`), so a driver that
+was killed resumes where its file stops. The summary is computed from the
+rows put back in task order, so it is the same whatever the backend, the
+number of workers and the order of completion (timing fields aside).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Iterable
+
+from sim_eval.backends.base import (DEFAULT_RETRIES, Backend, BackendError, DatasetJob, EpisodeJob, Job, PolicySpec,
+                                    SampleJob)
+
+BACKENDS = ("local", "ray")
+
+
+# ---------------------------------------------------------------------------
+# choosing a backend
+# ---------------------------------------------------------------------------
+
+def check_backend(backend: str = "local", workers: int | None = None, address: str | None = None) -> None:
+    """Cheap checks before any work: a known backend, a positive worker count,
+    Ray importable and its address reachable (one-line BackendError)."""
+    if backend not in BACKENDS:
+        raise BackendError(f"--backend {backend!r}: allowed: {', '.join(BACKENDS)}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise BackendError(f"--workers {workers}: must be a positive integer")
+    if backend == "ray":
+        from sim_eval.backends.ray_backend import check_address, import_ray
+        import_ray()
+        check_address(address)
+    elif address:
+        raise BackendError("--ray-address needs --backend ray")
+
+
+def make_backend(backend: str = "local", workers: int | None = None, address: str | None = None,
+                 retries: int = DEFAULT_RETRIES) -> Backend:
+    """local (workers 1: in-process; N: N spawned processes) or ray."""
+    check_backend(backend, workers, address)
+    if backend == "ray":
+        from sim_eval.backends.ray_backend import RayBackend
+        return RayBackend(workers, address, retries)
+    from sim_eval.backends.local import InProcessBackend, ProcessBackend
+    return InProcessBackend() if (workers or 1) == 1 else ProcessBackend(workers, retries)
+
+
+def is_in_process(backend, workers) -> bool:
+    return isinstance(backend, str) and backend == "local" and (workers or 1) == 1
+
+
+def policy_spec(policy: PolicySpec | str, checkpoint: str | None = None, options: dict | None = None) -> PolicySpec:
+    if isinstance(policy, PolicySpec):
+        return policy
+    return PolicySpec(str(policy), checkpoint, dict(options or {}))
+
+
+class _Use:
+    """A backend given by name is made and closed here; an instance is the caller's."""
+
+    def __init__(self, backend, workers, address, retries):
+        self.owned = isinstance(backend, str)
+        self.backend = make_backend(backend, workers, address, retries) if self.owned else backend
+
+    def __enter__(self):
+        return self.backend
+
+    def __exit__(self, *exc):
+        if self.owned:
+            self.backend.close()
+
+
+def _drive(backend: Backend, job: Job, tasks: Iterable, results: Path, done: set, bar) -> None:
+    """The single writer: one row per key, in completion order."""
+    from sim_eval.runlog import RowWriter
+    with RowWriter(results) as writer:
+        for key, row in backend.map_unordered(job, tasks):
+            if key in done:
+                continue
+            writer.write(row)
+            done.add(key)
+            bar.update(1)
+            if isinstance(row, dict):
+                bar.set_postfix_str(str(row.get("outcome") or row.get("status")))
+
+
+def _prepare(out_dir, resume: bool) -> tuple[Path, Path, set]:
+    from sim_eval.runlog import read_rows, truncate_partial_last_line
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.jsonl"
+    if results.exists() and results.stat().st_size > 0 and not resume:
+        raise ValueError(f"{results} exists; pass --resume to continue it or choose another --out")
+    truncate_partial_last_line(results)
+    done_rows, _ = read_rows(results)
+    return out, results, {r["id"] for r in done_rows}
+
+
+def _ordered_rows(results: Path, keys: list) -> tuple[list[dict], list[str]]:
+    from sim_eval.runlog import read_rows
+    rows, problems = read_rows(results)
+    order: dict = {}
+    for i, k in enumerate(keys):
+        order.setdefault(k, i)
+    rows.sort(key=lambda r: order.get(r["id"], len(order)))     # stable: unknown ids keep file order, last
+    return rows, problems
+
+
+# ---------------------------------------------------------------------------
+# closed loop
+# ---------------------------------------------------------------------------
+
+def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | Backend = "local",
+                 workers: int | None = None, resume: bool = False, cfg=None, quiet: bool = False,
+                 address: str | None = None, retries: int = DEFAULT_RETRIES, checkpoint: str | None = None,
+                 options: dict | None = None) -> dict:
+    """`run_suite` on a backend: same rows (timing aside) and summary.
+
+    `policy` is a registry name (with `checkpoint`, `options`) or a PolicySpec;
+    each worker builds it once. `backend` "local" with one worker is the
+    in-process `run_suite` itself."""
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.run import run_suite, summarize_episodes
+    from sim_eval.runlog import write_json
+    cfg = cfg or LoopConfig()
+    spec = policy_spec(policy, checkpoint, options)
+    spec.check()
+    if is_in_process(backend, workers):
+        return run_suite(specs, spec.build(), out_dir, resume=resume, cfg=cfg, quiet=quiet)
+    if isinstance(backend, str):
+        check_backend(backend, workers, address)
+    out, results, done = _prepare(out_dir, resume)
+    from sim_eval.report.runs import save_scenarios
+    save_scenarios(out, specs, cfg)
+    job = EpisodeJob(spec, cfg)
+    tasks = ((s.id, s) for s in specs if s.id not in done)
+    from tqdm import tqdm
+    with _Use(backend, workers, address, retries) as be:
+        be.start(job)
+        bar = tqdm(total=len(specs), initial=sum(1 for s in specs if s.id in done), disable=quiet,
+                   desc=f"run {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="ep",
+                   dynamic_ncols=True)
+        try:
+            _drive(be, job, tasks, results, done, bar)
+        finally:
+            bar.close()
+    rows, problems = _ordered_rows(results, [s.id for s in specs])
+    summary = summarize_episodes(rows)
+    if problems:
+        summary["skipped_rows"] = problems
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+# ---------------------------------------------------------------------------
+# open loop
+# ---------------------------------------------------------------------------
+
+def sample_tasks(data: str | None = None, split: str | None = None, n: int | None = None, seed: int = 0,
+                 resolution: str | None = None, ship: bool = False) -> tuple[list, Iterable, int]:
+    """(keys, lazy tasks, count) for a dataset directory or a generated split.
+    Generated samples are made by the workers from (split, index, seed);
+    directory samples are read by the workers, or by the driver and shipped
+    (`ship`: workers that may not see this disk)."""
+    if (data is None) == (split is None):
+        raise ValueError("give exactly one of --data DIR or --split S (with --n N --seed K)")
+    if data is not None:
+        from sim_eval.dataset import load_dataset
+        from sim_eval.eval_data import item_to_sample
+        ds = load_dataset(data)
+        count = len(ds) if n is None else min(n, len(ds))
+        keys = [ds.record(i)["sample_id"] for i in range(count)]
+        root = str(Path(data).absolute())
+        if ship:
+            return keys, ((keys[i], ("sample", item_to_sample(ds[i]))) for i in range(count)), count
+        return keys, ((keys[i], ("data", root, i)) for i in range(count)), count
+    from sim_eval.dataset import InMemorySplit
+    probe = InMemorySplit(split, n=n, seed=seed, resolution=resolution)   # validates split, n, resolution
+    count = len(probe)
+    keys = [f"{split}-{i:06d}" for i in range(count)]       # envs.samples' sample ids
+    return keys, ((keys[i], ("split", split, count, int(seed), resolution, i)) for i in range(count)), count
+
+
+def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None, split: str | None = None,
+                      n: int | None = None, seed: int = 0, resolution: str | None = None,
+                      backend: str | Backend = "local", workers: int | None = None, resume: bool = False,
+                      quiet: bool = False, address: str | None = None, retries: int = DEFAULT_RETRIES,
+                      checkpoint: str | None = None, options: dict | None = None) -> dict:
+    """`evaluate` on a backend: same rows (timing aside) and summary."""
+    from sim_eval.evaluate import evaluate, summarize_rows
+    from sim_eval.runlog import write_json
+    spec = policy_spec(policy, checkpoint, options)
+    spec.check()
+    if is_in_process(backend, workers):
+        from sim_eval.eval_data import eval_samples
+        pol = spec.build()
+        samples, total = eval_samples(data=data, split=split, n=n, seed=seed, resolution=resolution)
+        return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet)
+    if isinstance(backend, str):
+        check_backend(backend, workers, address)
+    with _Use(backend, workers, address, retries) as be:
+        keys, tasks, count = sample_tasks(data, split, n, seed, resolution, ship=not be.shared_filesystem)
+        out, results, done = _prepare(out_dir, resume)
+        job = SampleJob(spec)
+        be.start(job)
+        from tqdm import tqdm
+        bar = tqdm(total=count, initial=sum(1 for k in keys if k in done), disable=quiet,
+                   desc=f"eval {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="sample",
+                   dynamic_ncols=True)
+        try:
+            _drive(be, job, ((k, p) for k, p in tasks if k not in done), results, done, bar)
+        finally:
+            bar.close()
+    rows, problems = _ordered_rows(results, keys)
+    summary = summarize_rows(rows)
+    if problems:
+        summary["skipped_rows"] = problems
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+# ---------------------------------------------------------------------------
+# dataset export
+# ---------------------------------------------------------------------------
+
+def export_dataset_parallel(out, split: str, n: int | None = None, seed: int = 0, resolution=None, mix=None,
+                            backend: str | Backend = "local", workers: int | None = None, overwrite: bool = False,
+                            quiet: bool = True, address: str | None = None, retries: int = DEFAULT_RETRIES) -> dict:
+    """`sim_eval.dataset.export_dataset` on a backend. Local is that function
+    (its own process pool); Ray workers generate and encode the samples and
+    send the PNG bytes back: the driver writes every file (no shared disk
+    needed) and annotations.json is byte-identical to a local export."""
+    import os
+    import shutil
+    import tempfile
+    from collections import Counter
+
+    from sim_eval import dataset as ds
+    if isinstance(backend, str) and backend == "local":
+        check_backend(backend, workers, address)
+        return ds.export_dataset(out, split, n, seed=seed, resolution=resolution, mix=mix, workers=workers or 1,
+                                 overwrite=overwrite, quiet=quiet)
+    if isinstance(backend, str):
+        check_backend(backend, workers, address)
+    split = ds._check_split(split)
+    n = ds._check_n(ds.DEFAULT_SIZES[split] if n is None else n)
+    camera = ds._camera(resolution)
+    mix = ds.parse_mix(mix)
+    family_mix = dict(ds.FAMILY_MIX)
+    out = ds._prepare_out(out, overwrite)
+    job = DatasetJob(split, int(seed), camera, mix, family_mix)
+    t0 = time.perf_counter()
+    with _Use(backend, workers, address, retries) as be:
+        be.start(job)
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
+        except OSError as exc:
+            raise ds.DatasetError(f"--out {out}: cannot create a directory beside it ({exc.strerror or exc})") from None
+        try:
+            for sub in ds.SUBDIRS.values():
+                (tmp / sub).mkdir()
+            records: dict[int, dict] = {}
+            from tqdm import tqdm
+            bar = tqdm(total=n, disable=quiet, desc=f"dataset {split} [{be.name} x{be.workers}]", unit="sample",
+                       dynamic_ncols=True)
+            for index, res in be.map_unordered(job, ((i, i) for i in range(n))):
+                if index in records:
+                    continue
+                for rel, blob in res["files"].items():
+                    (tmp / rel).write_bytes(blob)
+                records[index] = res["annotation"]
+                bar.update(1)
+            bar.close()
+            recs = [records[i] for i in range(n)]
+            info = {"format": ds.FORMAT, "format_version": ds.FORMAT_VERSION, "split": split, "n": n,
+                    "seed": int(seed), "start": 0, "width": camera.width, "height": camera.height, "mix": mix,
+                    "family_mix": family_mix, "phrasing": ds.SPLIT_PHRASING[split],
+                    "description": "GRiN-Sim: simulated GRiN-Drive-style GRNR benchmark (sim-eval)"}
+            (tmp / ds.ANNOTATIONS).write_text(ds._dumps(ds.to_coco(recs, info)))
+            (tmp / "README.md").write_text(ds._readme(info))
+            if out.exists():
+                old = out.absolute().parent / f".{out.name}.old-{os.getpid()}"
+                os.rename(out, old)
+                os.rename(tmp, out)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.rename(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    seconds = time.perf_counter() - t0
+    types = Counter(r["type"] for r in recs)
+    return {"out": str(out), "split": split, "n": n, "seed": int(seed), "width": camera.width,
+            "height": camera.height, "types": dict(sorted(types.items())), "seconds": round(seconds, 3),
+            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None}

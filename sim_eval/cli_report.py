@@ -1,0 +1,182 @@
+"""CLI for reports, videos and the demo (thin; the work is in sim_eval.report).
+
+    sim-eval demo   [--out DIR] [--quick] [--video] [--checkpoint PATH] [--quiet] [--json]
+    sim-eval report RUN_DIR [RUN_DIR ...] [--out FILE] [--video] [--gallery N] [--quiet] [--json]
+    sim-eval run ... [--video] [--no-report]     (a report.html is written into --out after the run)
+    sim-eval eval ... [--no-report]
+
+`add_report_parsers(subparsers)` registers `demo` and `report` and extends the
+existing `run` and `eval` subparsers (if registered) with their options.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def _log(args):
+    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
+    return (lambda m: None) if quiet else _err
+
+
+def add_video_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--video", action="store_true",
+                        help="also write an H.264 MP4 per episode (RUN_DIR/videos/ID.mp4; needs imageio-ffmpeg)")
+
+
+def _check_video(args) -> None:
+    if getattr(args, "video", False):
+        from sim_eval.report.video import check_encoder
+        check_encoder()
+
+
+def _cmd_demo(args) -> int:
+    from sim_eval.report.demo import format_comparison, run_demo
+    from sim_eval.run import format_summary
+    quiet = args.quiet or args.json
+    res = run_demo(args.out, quick=args.quick, checkpoint=args.checkpoint, video=args.video, quiet=quiet,
+                   log=_log(args))
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    for name in res["policies"]:
+        print(format_summary(res["runs"][name]))
+        print()
+    print(format_comparison([(n, res["runs"][n]) for n in res["policies"]]))
+    if res["note"]:
+        print(f"note: {res['note']}")
+    for v in res["videos"][:3]:
+        print(f"video: {v}")
+    if len(res["videos"]) > 3:
+        print(f"... and {len(res['videos']) - 3} more videos in {res['out']}/*/videos/")
+    print(f"demo took {res['seconds']:.0f} s; report: {res['report']}")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from sim_eval.report.html import build_report
+    from sim_eval.report.runs import CLOSED, load_run
+    quiet = args.quiet or args.json
+    _check_video(args)
+    for d in args.runs:                       # fail on a non-run before any work
+        load_run(d)
+    videos = []
+    if args.video:
+        from sim_eval.report.video import write_run_videos
+        for d in args.runs:
+            run = load_run(d)
+            if run.kind == CLOSED:
+                videos += write_run_videos(run, quiet=quiet, log=_log(args), max_videos=args.max_videos)
+            else:
+                _log(args)(f"video: {d} is an {run.kind} run; no videos")
+    res = build_report(args.runs, args.out, gallery_max=args.gallery, quiet=quiet, log=_log(args))
+    skipped = {str(r.path): r.skipped for r in res.runs if r.skipped}
+    if args.json:
+        print(json.dumps({"report": str(res.path), "images": res.images, "skipped_rows": skipped,
+                          "problems": res.problems, "videos": [v["path"] for v in videos]}))
+    else:
+        for path, items in skipped.items():
+            print(f"{path}: skipped {len(items)} row(s) (reasons listed in the report)")
+        print(f"report: {res.path}")
+    return 0
+
+
+def _after_run(orig):
+    """`run` with --video checked up front, run.json written, then videos and report.html."""
+    def fn(args) -> int:
+        _check_video(args)
+        rc = orig(args)
+        from sim_eval.report.runs import CLOSED, write_run_info
+        from sim_eval.suites import suite_path
+        write_run_info(args.out, {"kind": CLOSED, "policy": args.policy, "checkpoint": args.checkpoint,
+                                  "suite": str(suite_path(args.suite)), "episodes": args.episodes,
+                                  "ground_every": args.ground_every, "command": "run"})
+        quiet = args.quiet or args.json
+        if args.video:
+            from sim_eval.report.video import write_run_videos
+            paths = write_run_videos(args.out, quiet=quiet, log=_log(args))
+            if not args.json:
+                print(f"videos: {len(paths)} in {Path(args.out) / 'videos'}")
+        if not args.no_report:
+            from sim_eval.report.html import build_report
+            res = build_report([args.out], quiet=quiet, log=_log(args))
+            if not args.json:
+                print(f"report: {res.path}")
+        return rc
+    return fn
+
+
+def _after_eval(orig):
+    """`eval` with run.json (where the samples came from, so images can be
+    regenerated) and report.html written after it."""
+    def fn(args) -> int:
+        rc = orig(args)
+        from sim_eval.report.runs import OPEN, write_run_info
+        source = ({"data": str(Path(args.data).resolve())} if args.data else
+                  {"split": args.split, "n": args.n, "seed": args.seed, "resolution": args.resolution})
+        info = {"kind": OPEN, "policy": args.policy, "checkpoint": args.checkpoint, "source": source,
+                "command": "eval"}
+        if args.split and args.n:
+            info["expected_rows"] = int(args.n)
+        write_run_info(args.out, info)
+        if not args.no_report:
+            from sim_eval.report.html import build_report
+            res = build_report([args.out], quiet=args.quiet or args.json, log=_log(args))
+            if not args.json:
+                print(f"report: {res.path}")
+        return rc
+    return fn
+
+
+def _positive(name):
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive integer") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} {v}: must be a positive integer")
+        return v
+    return conv
+
+
+def add_report_parsers(subparsers) -> None:
+    d = subparsers.add_parser("demo", help="the two-command demo: a small suite closed-loop with GENNAV and "
+                                           "baselines, tables and a report")
+    d.add_argument("--out", default="sim-eval-demo", help="output directory (default ./sim-eval-demo; "
+                                                          "a previous demo there is replaced)")
+    d.add_argument("--quick", action="store_true", help="3 episodes at 640x360 (about 20 s)")
+    d.add_argument("--checkpoint", default=None, help="GENNAV checkpoint (default: the shipped one)")
+    add_video_option(d)
+    d.add_argument("--json", action="store_true", help="print the result object on stdout")
+    d.add_argument("--quiet", action="store_true", help="no progress bars or logs")
+    d.set_defaults(fn=_cmd_demo)
+
+    r = subparsers.add_parser("report", help="rebuild report.html from runs' results.jsonl; several runs are "
+                                             "compared side by side")
+    r.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    r.add_argument("--out", default=None, help="output .html (default RUN_DIR/report.html, or "
+                                               "comparison-report.html beside several runs)")
+    add_video_option(r)
+    r.add_argument("--max-videos", type=_positive("--max-videos"), default=None, help="with --video: first N episodes")
+    r.add_argument("--gallery", type=_positive("--gallery"), default=24, help="episodes/samples in the gallery")
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(fn=_cmd_report)
+
+    choices = getattr(subparsers, "choices", {}) or {}
+    if "run" in choices:
+        rn = choices["run"]
+        add_video_option(rn)
+        rn.add_argument("--no-report", action="store_true", help="do not write OUT/report.html")
+        rn.set_defaults(fn=_after_run(rn.get_default("fn")))
+    if "eval" in choices:
+        ev = choices["eval"]
+        ev.add_argument("--no-report", action="store_true", help="do not write OUT/report.html")
+        ev.set_defaults(fn=_after_eval(ev.get_default("fn")))

@@ -1,0 +1,326 @@
+"""Run directories as the report sees them (design section 9).
+
+A run directory holds `results.jsonl` (the rows, the source of truth) and,
+written by this package so that pictures can be made later:
+
+- `scenarios.yaml`: the closed-loop episodes' ScenarioSpecs exactly as they
+  ran (camera override applied), so an episode's frames can be re-rendered
+  by replaying its recorded trajectory;
+- `run.json`: what kind of run it was and, for open-loop runs, where its
+  samples came from (an exported dataset or an in-memory split), so sample
+  images can be regenerated.
+
+`load_run` reads a directory tolerantly: rows that are not JSON, have no id,
+repeat an id or lack the fields a report needs are skipped, each with the
+reason, and the report is built from the rest.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+SCENARIOS_FILE = "scenarios.yaml"
+RUN_INFO_FILE = "run.json"
+RESULTS_FILE = "results.jsonl"
+CLOSED, OPEN = "closed-loop", "open-loop"
+STATUSES = ("ok", "policy_error", "sim_error")
+TYPES = ("no-target", "single-target", "multi-target")
+EXISTENCE = ("TP", "TN", "FP", "FN")
+
+
+def row_polygons(polygons) -> list[list[list[float]]]:
+    """Predicted polygons as a row stores them: (M, 2) lists rounded to 0.1 px;
+    anything that is not a finite (M, 2) array of numbers is left out (it is
+    scored as invalid elsewhere and cannot be drawn)."""
+    out = []
+    for p in polygons or []:
+        try:
+            a = np.asarray(p, dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        if a.ndim == 2 and a.shape[1] == 2 and len(a) and np.isfinite(a).all():
+            out.append(np.round(a, 1).tolist())
+    return out
+
+
+# --------------------------------------------------------------- writing
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _plain(obj):
+    from envs.config import to_dict
+    d = to_dict(obj)
+
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items() if x is not None}
+        if isinstance(v, list):
+            return [strip(x) for x in v]
+        return v
+    return strip(d)
+
+
+def save_scenarios(out_dir, specs, cfg=None) -> Path:
+    """Write `scenarios.yaml` (a valid scenario file) with the episodes as they
+    run: `cfg`'s camera override (a LoopConfig) is applied. Episodes already
+    in the file and not in `specs` are kept (a resumed run with other -n)."""
+    import yaml
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    w, h = (getattr(cfg, "camera_width", None), getattr(cfg, "camera_height", None)) if cfg else (None, None)
+    if w and h:
+        specs = [replace(s, camera=replace(s.camera, width=w, height=h)) for s in specs]
+    new = [_plain(s) for s in specs]
+    ids = {d["id"] for d in new}
+    path = out / SCENARIOS_FILE
+    old = []
+    if path.exists():
+        try:
+            old = [d for d in (yaml.safe_load(path.read_text()) or {}).get("scenarios", [])
+                   if isinstance(d, dict) and d.get("id") not in ids]
+        except (yaml.YAMLError, AttributeError, OSError):
+            old = []
+    header = "# The episodes of this run as they ran (written by sim-eval; used to re-render frames for reports).\n"
+    _atomic_write(path, header + yaml.safe_dump({"scenarios": old + new}, sort_keys=False, width=120))
+    return path
+
+
+def write_run_info(out_dir, info: dict) -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / RUN_INFO_FILE
+    old = read_run_info(out)[0]
+    old.update(info)
+    _atomic_write(path, json.dumps(old, indent=2, sort_keys=True, default=str) + "\n")
+    return path
+
+
+def read_run_info(run_dir) -> tuple[dict, str | None]:
+    path = Path(run_dir) / RUN_INFO_FILE
+    if not path.exists():
+        return {}, None
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, OSError, UnicodeDecodeError) as exc:
+        return {}, f"{RUN_INFO_FILE}: unreadable ({exc}); ignored"
+    if not isinstance(info, dict):
+        return {}, f"{RUN_INFO_FILE}: not a JSON object; ignored"
+    return info, None
+
+
+def load_scenarios(run_dir) -> tuple[dict, list[str]]:
+    """{id: ScenarioSpec} from the run's scenarios.yaml, and problems."""
+    import yaml
+    from envs.config import ConfigError, from_dict
+    from envs.spec import ScenarioSpec
+    path = Path(run_dir) / SCENARIOS_FILE
+    if not path.exists():
+        return {}, []
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
+        return {}, [f"{SCENARIOS_FILE}: unreadable ({str(exc).splitlines()[0]}); frames cannot be re-rendered"]
+    items = data.get("scenarios") if isinstance(data, dict) else None
+    if not isinstance(items, list):
+        return {}, [f"{SCENARIOS_FILE}: no 'scenarios' list; frames cannot be re-rendered"]
+    out, problems = {}, []
+    for i, d in enumerate(items):
+        try:
+            spec = from_dict(ScenarioSpec, d, f"scenarios[{i}]")
+        except (ConfigError, TypeError, ValueError) as exc:
+            problems.append(f"{SCENARIOS_FILE}: scenarios[{i}] unusable ({str(exc).splitlines()[0]})")
+            continue
+        out[spec.id] = spec
+    return out, problems
+
+
+# --------------------------------------------------------------- reading
+
+@dataclass
+class RunData:
+    path: Path
+    name: str
+    kind: str                                   # closed-loop | open-loop
+    rows: list[dict]
+    skipped: list[str] = field(default_factory=list)    # "line N (id X): why"
+    notes: list[str] = field(default_factory=list)      # other problems (files, missing rows)
+    missing: list[str] = field(default_factory=list)    # episode ids with no row
+    info: dict = field(default_factory=dict)
+    scenarios: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def policy(self) -> str:
+        return str(self.summary.get("policy") or self.info.get("policy") or self.name)
+
+    @property
+    def label(self) -> str:
+        return self.name if self.name == self.policy else f"{self.name} ({self.policy})"
+
+    def row(self, rid: str) -> dict | None:
+        for r in self.rows:
+            if r["id"] == rid:
+                return r
+        return None
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_closed(row: dict) -> str | None:
+    if row.get("status", "ok") not in STATUSES:
+        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
+    from sim_eval.closed_loop import OUTCOMES
+    if row.get("status", "ok") == "ok" and row.get("outcome") not in OUTCOMES:
+        return f"outcome {row.get('outcome')!r} is not one of {', '.join(OUTCOMES)}"
+    if row.get("type") not in TYPES:
+        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
+    for key in ("frames", "trajectory", "goal_trace", "regions"):
+        if key in row and not isinstance(row[key], list):
+            return f"'{key}' is not a list"
+    for j, f in enumerate(row.get("frames", [])):
+        if not isinstance(f, dict):
+            return f"frames[{j}] is not an object"
+        for k in ("step", "iou", "intersection", "union"):
+            if not _num(f.get(k)):
+                return f"frames[{j}].{k} is missing or not a number"
+        if f.get("gt_type") not in TYPES:
+            return f"frames[{j}].gt_type {f.get('gt_type')!r} is not one of {', '.join(TYPES)}"
+        if not isinstance(f.get("pred_exists"), bool):
+            return f"frames[{j}].pred_exists is missing or not true/false"
+    for j, p in enumerate(row.get("trajectory", [])):
+        if not (isinstance(p, list) and len(p) >= 3 and all(_num(v) for v in p[:3])):
+            return f"trajectory[{j}] is not [x, y, heading, speed]"
+    for j, g in enumerate(row.get("goal_trace", [])):
+        if not (isinstance(g, list) and len(g) == 3 and all(_num(v) for v in g)):
+            return f"goal_trace[{j}] is not [step, x, y]"
+    for key in ("final_distance_m", "time_to_goal_s", "wall_s", "target_distance_m"):
+        if row.get(key) is not None and not _num(row[key]):
+            return f"'{key}' is not a number"
+    return None
+
+
+def _check_open(row: dict) -> str | None:
+    if row.get("status", "ok") not in STATUSES:
+        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
+    if row.get("type") not in TYPES:
+        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
+    if row.get("outcome") not in EXISTENCE:
+        return f"outcome {row.get('outcome')!r} is not one of {', '.join(EXISTENCE)}"
+    if not _num(row.get("iou")):
+        return "'iou' is missing or not a number"
+    if "pred_polygons" in row and not isinstance(row["pred_polygons"], list):
+        return "'pred_polygons' is not a list"
+    return None
+
+
+def _guess_kind(rows: list[dict]) -> str:
+    closed = sum(1 for r in rows if "trajectory" in r or "frames" in r)
+    return CLOSED if closed * 2 >= max(1, len(rows)) and closed else OPEN
+
+
+def _summarize(kind: str, rows: list[dict]) -> dict:
+    if kind == CLOSED:
+        from sim_eval.run import summarize_episodes
+        return summarize_episodes(rows)
+    from sim_eval.evaluate import summarize_rows
+    return summarize_rows(rows)
+
+
+def _suite_fallback(info: dict, notes: list[str]) -> dict:
+    """No scenarios.yaml: take the episodes from the suite file run.json names (as it is now)."""
+    try:
+        from sim_eval.run import load_episodes
+        specs = load_episodes(info["suite"])
+    except Exception as exc:  # noqa: BLE001 - only pictures depend on it
+        notes.append(f"no {SCENARIOS_FILE}, and the suite {info['suite']} cannot be loaded "
+                     f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); frames cannot be re-rendered")
+        return {}
+    if isinstance(info.get("episodes"), int):
+        specs = specs[:info["episodes"]]
+    cam = info.get("camera")
+    if isinstance(cam, list) and len(cam) == 2:
+        specs = [replace(s, camera=replace(s.camera, width=int(cam[0]), height=int(cam[1]))) for s in specs]
+    notes.append(f"no {SCENARIOS_FILE}: frames re-rendered from the suite file {info['suite']} as it is now")
+    return {s.id: s for s in specs}
+
+
+def load_run(run_dir) -> RunData:
+    """A run directory's rows (bad ones skipped with reasons), its summary
+    recomputed from them, and what is known about how to re-render it.
+    Raises ValueError (one line) if `run_dir` is not a run directory at all."""
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise ValueError(f"{run_dir}: no such run directory")
+    results = path / RESULTS_FILE
+    if not results.exists():
+        raise ValueError(f"{run_dir}: not a run directory (no {RESULTS_FILE})")
+    info, note = read_run_info(path)
+    notes = [note] if note else []
+    parsed, skipped = [], []
+    try:
+        lines = results.read_bytes().split(b"\n")
+    except OSError as exc:
+        raise ValueError(f"{results}: cannot read ({exc})") from None
+    for i, raw in enumerate(lines, 1):
+        if not raw.strip():
+            continue
+        try:
+            row = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            skipped.append(f"line {i}: not UTF-8 text")
+            continue
+        except json.JSONDecodeError as exc:
+            last = i == len(lines) or (i == len(lines) - 1 and not lines[-1])
+            skipped.append(f"line {i}: not JSON ({exc.msg}){' - cut off mid-write?' if last else ''}")
+            continue
+        if not isinstance(row, dict):
+            skipped.append(f"line {i}: not a JSON object")
+            continue
+        if not isinstance(row.get("id"), str) or not row["id"]:
+            skipped.append(f"line {i}: no id")
+            continue
+        parsed.append((i, row))
+    kind = info.get("kind") if info.get("kind") in (CLOSED, OPEN) else _guess_kind([r for _, r in parsed])
+    check = _check_closed if kind == CLOSED else _check_open
+    rows, seen = [], {}
+    for i, row in parsed:
+        rid = row["id"]
+        if rid in seen:
+            skipped.append(f"line {i} (id {rid}): repeats the id of line {seen[rid]}; the first is kept")
+            continue
+        why = check(row)
+        if why is None:
+            try:                                   # the summary must be computable from the row
+                _summarize(kind, [row])
+            except Exception as exc:               # noqa: BLE001 - any failure is a reason to skip
+                why = f"cannot be summarized ({type(exc).__name__}: {exc})"
+        if why is not None:
+            skipped.append(f"line {i} (id {rid}): {why}")
+            continue
+        seen[rid] = i
+        rows.append(row)
+    scenarios, problems = load_scenarios(path) if kind == CLOSED else ({}, [])
+    notes += problems
+    if kind == CLOSED and not scenarios and not problems and info.get("suite"):
+        scenarios = _suite_fallback(info, notes)
+    missing = [sid for sid in scenarios if sid not in seen]
+    if kind == OPEN and isinstance(info.get("expected_rows"), int) and info["expected_rows"] > len(rows):
+        notes.append(f"{info['expected_rows'] - len(rows)} of {info['expected_rows']} samples have no row "
+                     "(interrupted run, or rows skipped)")
+    if missing:
+        notes.append(f"{len(missing)} episode(s) of {SCENARIOS_FILE} have no row: "
+                     + ", ".join(missing[:10]) + (" ..." if len(missing) > 10 else ""))
+    summary = _summarize(kind, rows) if rows else {}
+    name = info.get("name") or path.resolve().name
+    return RunData(path, str(name), kind, rows, skipped, notes, missing, info, scenarios, summary)
