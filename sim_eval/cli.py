@@ -176,8 +176,9 @@ def _add_dataset_backend(sub) -> None:
         if args.json:
             print(json.dumps(summary))
         elif not args.quiet:
-            print(f"wrote {summary['n']} {summary['split']} samples to {summary['out']} in {summary['seconds']:.1f} s "
-                  f"({summary['samples_per_s']} samples/s)")
+            types = ", ".join(f"{k}: {v}" for k, v in summary["types"].items())
+            print(f"wrote {summary['n']} {summary['split']} samples ({types}) to {summary['out']} "
+                  f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s)")
         return 0
 
     d.set_defaults(fn=fn)

@@ -303,8 +303,9 @@ def suite_path(name_or_file: str) -> Path:
     p = Path(name_or_file)
     if p.suffix in (".yaml", ".yml", ".json"):
         return p
-    if name_or_file not in SUITES:
-        raise ValueError(f"unknown suite {name_or_file!r}; known: {', '.join(SUITES)} (or a scenario file path)")
+    shipped = sorted(p.stem for p in SUITE_DIR.glob("*.yaml"))
+    if name_or_file not in shipped:
+        raise ValueError(f"unknown suite {name_or_file!r}; known: {', '.join(shipped)} (or a scenario file path)")
     return SUITE_DIR / f"{name_or_file}.yaml"
 
 

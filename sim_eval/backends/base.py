@@ -145,6 +145,7 @@ class EpisodeJob(Job):
 
     policy: PolicySpec
     cfg: Any = None           # LoopConfig
+    warmup: bool = True       # load the JIT-compiled simulator/renderer code at start-up, not in episode 1
     kind = "episode"
     prefetch = 0              # episodes take seconds and vary: no queue behind a long one
 
@@ -152,6 +153,8 @@ class EpisodeJob(Job):
         from sim_eval.closed_loop import LoopConfig
         self.cfg = self.cfg or LoopConfig()
         worker.pool = self._pool()
+        if self.warmup:
+            warm_up(self.cfg)
 
     def _pool(self):
         import concurrent.futures as futures
@@ -197,6 +200,28 @@ class SampleJob(Job):
                 "distance_m": s.distance_m, "ms": None, "status": "sim_error", "error": error, "pred_polygons": [],
                 **failed_row(s.gt_mask, s.gt_exists), "policy": info.get("policy"),
                 "reads_ground_truth": bool(info.get("reads_ground_truth"))}
+
+
+WARMUP_SCENARIO = {
+    "id": "warmup", "family": "curbside", "seed": 1, "max_steps": 6,
+    "landmarks": [{"id": "a", "category": "car", "color": "red", "side": "right", "s_m": 25}],
+    "instruction": "Park behind the red car on the right.",
+    "targets": [{"relation": "behind", "landmark": "a"}],
+}
+
+
+def warm_up(cfg) -> None:
+    """A few steps of a tiny episode with a trivial policy (never the run's:
+    an API-backed one would be called): numba loads its compiled kernels and
+    the caches fill, so episode timings do not depend on which worker ran first."""
+    from envs.config import from_dict
+    from envs.spec import ScenarioSpec
+    from policies.registry import make_policy
+    from sim_eval.closed_loop import run_episode
+    try:
+        run_episode(from_dict(ScenarioSpec, WARMUP_SCENARIO), make_policy("oracle"), cfg)
+    except Exception:  # noqa: BLE001 - warming up is an optimisation only
+        pass
 
 
 def load_sample(ref, cache: dict):

@@ -167,10 +167,9 @@ class RunData:
         return self.name if self.name == self.policy else f"{self.name} ({self.policy})"
 
     def row(self, rid: str) -> dict | None:
-        for r in self.rows:
-            if r["id"] == rid:
-                return r
-        return None
+        if getattr(self, "_by_id", None) is None or len(self._by_id) != len(self.rows):
+            self._by_id = {r["id"]: r for r in self.rows}
+        return self._by_id.get(rid)
 
 
 def _num(v) -> bool:

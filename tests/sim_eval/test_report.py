@@ -41,7 +41,13 @@ def demo(tmp_path_factory):
     root = tmp_path_factory.mktemp("demo")
     ck = _tiny_gennav(root / "tiny.pt")
     out = root / "demo"
-    rc = main(["demo", "--out", str(out), "--quick", "--checkpoint", str(ck), "--json", "--quiet"])
+    import torch
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)           # a tiny model: threads only add overhead (and contend on a busy CI box)
+    try:
+        rc = main(["demo", "--out", str(out), "--quick", "--checkpoint", str(ck), "--json", "--quiet"])
+    finally:
+        torch.set_num_threads(threads)
     assert rc == 0
     res = json.loads((out / "demo.json").read_text())
     return out, res
@@ -302,3 +308,18 @@ def test_report_in_headless_chromium(demo, tmp_path):
     dom = _chrome(exe, broken.resolve().as_uri(), "--dump-dom").stdout.decode(errors="replace")
     m = re.search(r'data-images-decoded="(\d+)/(\d+)"', dom)
     assert m and int(m.group(1)) == n - 1
+
+
+def test_run_with_video_leaves_report_and_mp4(tmp_path, capsys):
+    """`sim-eval run --video`: rows, run.json, an MP4 per episode and report.html linking them."""
+    from sim_eval.report.demo import DEMO_SUITE
+    out = tmp_path / "r"
+    assert main(["run", "--suite", str(DEMO_SUITE), "--policy", "no-target", "--episodes", "1", "--out", str(out),
+                 "--video", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert f"report: {out}/report.html" in text and "videos: 1" in text
+    assert json.loads((out / "run.json").read_text())["suite"] == str(DEMO_SUITE)
+    vids = list((out / "videos").glob("*.mp4"))
+    assert len(vids) == 1 and vids[0].stat().st_size > 10_000
+    videos = _section((out / "report.html").read_text(), "videos")
+    assert '<video controls' in videos and 'src="videos/' in videos
