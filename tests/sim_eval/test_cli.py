@@ -52,3 +52,31 @@ def test_bench_render_json(capsys):
     out = json.loads(capsys.readouterr().out)
     for k in ("render_fps_640x360", "render_fps_1600x900", "topdown_fps", "env_step_ms"):
         assert out[k] > 0
+
+
+def test_eval_json_prints_the_summary_object(tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert main(["eval", "--policy", "no-target", "--split", "test", "--n", "6", "--seed", "1",
+                 "--resolution", "320x180", "--out", str(out), "--json", "--no-report"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for k in ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", "T-acc", "confusion", "by_type",
+              "ms_per_sample", "invalid_predictions"):
+        assert k in s
+    assert (out / "results.jsonl").exists() and (out / "summary.json").exists()
+
+
+def test_unknown_policy_lists_known_policies(tmp_path, capsys):
+    assert main(["eval", "--policy", "gpt-9", "--split", "test", "--n", "2", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "known: oracle" in err[0] and "gennav" in err[0]
+
+
+def test_run_json_and_bad_suite(tmp_path, capsys):
+    assert main(["run", "--suite", "nope", "--policy", "oracle", "--out", str(tmp_path / "r")]) == 2
+    assert "unknown suite 'nope'" in capsys.readouterr().err
+    assert main(["run", "--suite", "smoke", "--episodes", "1", "--policy", "oracle", "--out", str(tmp_path / "r"),
+                 "--json", "--no-report"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for k in ("goal_reach_rate", "decline_rate", "collision_rate", "false_stop_rate", "mean_final_distance_m",
+              "mean_time_to_goal_s", "frame_msIoU", "frame_accuracy", "episodes_per_min", "by_family", "by_type"):
+        assert k in s
