@@ -48,10 +48,14 @@ class ControllerConfig:
     max_range_m: float = 70.0           # ignore measurements beyond
     fuse_radius_m: float = 4.0
     min_weight: float = 1.0 / 60.0 ** 2  # one measurement at 60 m
+    decay: float = 0.8                  # per grounding step with a detection
     confirm_frames: int = 1
     decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
     weak_hits: int = 2                  # a goal seen this often or less is weak
-    keep_distance_m: float = 25.0       # a goal this close that vanishes is latched, not dropped
+    vanish_latch_m: float = 12.0        # a goal this close that vanishes twice is latched, not dropped
+    trust_range_m: float = 12.0         # closer measurements weigh no more than at this range
+    min_area_m2: float = 3.0            # plausible region areas on the ground
+    max_area_m2: float = 60.0
     lookahead_m: float = 4.0
     stop_hold_s: float = 0.6
 
@@ -162,7 +166,7 @@ class GoalController:
                 if g is None:
                     continue
                 c, ang, area = polygon_centroid_axis(g)
-                if area < 0.5:
+                if not (cfg.min_area_m2 <= area <= cfg.max_area_m2):
                     continue
                 rng = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
                 rh = st.road_heading
@@ -170,18 +174,20 @@ class GoalController:
                 across = g @ np.array([-math.sin(rh), math.cos(rh)])
                 ext = np.array([np.ptp(along), np.ptp(across)])
                 span = (float(across.min()), float(across.max())) if rng < 35.0 else (math.inf, -math.inf)
-                meas.append((c, ang, 1.0 / max(rng, 3.0) ** 2, rng, ext, span))
+                meas.append((c, ang, 1.0 / max(rng, cfg.trust_range_m) ** 2, rng, ext, span))
         if not meas:
             st.no_target_streak += 1
             goal = st.goal
             if goal is not None:
                 dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
-                if dist < cfg.keep_distance_m:
+                if dist < cfg.vanish_latch_m and st.no_target_streak >= 2:
                     st.latched = True          # close and out of view / occluded: commit
                 elif st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits:
                     st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
             return
         st.no_target_streak = 0
+        for hyp in st.hypotheses:      # evidence fades unless seen again: false positives die out
+            hyp.weight *= cfg.decay
         for c, ang, w, rng, ext, span in meas:
             best = None
             for hyp in st.hypotheses:
@@ -203,7 +209,7 @@ class GoalController:
                  and float((hy.xy - np.array([x, y])) @ fwd) > 1.0]
         if not ahead:
             return
-        goal = min(ahead, key=lambda hy: float((hy.xy - np.array([x, y])) @ fwd))
+        goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
