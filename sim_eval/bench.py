@@ -112,7 +112,10 @@ def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episod
     the worker processes importing and building the policy (`worker_startup_s`);
     for Ray, starting or joining Ray (`startup_s`) and its actors building the
     policy (`worker_startup_s`). `speedup` is the last count over the first;
-    `same_outcomes` whether every count gave the same outcome counts."""
+    `same_outcomes` whether every count gave the same outcome counts.
+    `episode_s_mean` (wall time of one episode inside its worker) growing with
+    the count means the workers compete for CPU (other load, or more workers
+    than free cores); `worker_busy_fraction` is the scheduling efficiency."""
     import os
     import tempfile
 
@@ -159,6 +162,11 @@ def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episod
                 res[str(n)] = round(60.0 * len(specs) / wall, 2)
                 res.setdefault("wall_s", {})[str(n)] = round(wall, 2)
                 res.setdefault("worker_startup_s", {})[str(n)] = round(started, 2)
+                busy = 60.0 * len(specs) / s["episodes_per_min"] if s.get("episodes_per_min") else 0.0
+                # time the workers spent inside episodes over the time they had: < 1 from the dispatch gaps and
+                # the tail (the last episodes run while other workers idle), not from other load on the machine
+                res.setdefault("worker_busy_fraction", {})[str(n)] = round(busy / (n * wall), 3)
+                res.setdefault("episode_s_mean", {})[str(n)] = round(busy / max(1, len(specs)), 3)
                 outcomes.append(s["outcomes"])
         finally:
             if owns:

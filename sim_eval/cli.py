@@ -137,7 +137,7 @@ def _add_backend_args(parser, what: str = "episodes") -> None:
     parser.add_argument("--backend", choices=["local", "ray"], default="local",
                         help=f"where {what} run: local (in-process, or --workers processes) or ray")
     parser.add_argument("--workers", type=_positive("--workers"), default=None,
-                        help="worker processes / Ray actors (local default 1 = in-process; ray: the cluster's CPUs)")
+                        help="worker processes / Ray actors (local default 1 = in-process; ray: the cluster's free CPUs)")
     parser.add_argument("--ray-address", default=None, metavar="ADDR",
                         help="join this Ray cluster (HOST:PORT, ray://HOST:10001, auto); default: start a local Ray")
 

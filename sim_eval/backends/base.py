@@ -283,8 +283,9 @@ class DatasetJob(Job):
 class Worker:
     """One per process or actor: builds the job's policy once, runs tasks."""
 
-    def __init__(self, job: Job):
-        limit_threads()
+    def __init__(self, job: Job, single_thread: bool = True):
+        if single_thread:
+            limit_threads()
         self.job = job
         self.cache: dict = {}
         self.pool = None

@@ -44,7 +44,7 @@ class InProcessBackend:
         if self._job != job:
             self.close()
             t = time.perf_counter()
-            self._worker = Worker(job)
+            self._worker = Worker(job, single_thread=False)     # the caller's process: leave its threads alone
             self._job, self.info = job, dict(self._worker.info)
             self.startup_s = time.perf_counter() - t
         return self.startup_s

@@ -25,6 +25,8 @@ from sim_eval.backends.base import (DEFAULT_RETRIES, Attempts, BackendError, Job
 
 CONNECT_TIMEOUT_S = 3.0
 MAX_START_FAILURES = 3
+FREE_CPU_WAIT_S = 10.0
+START_TIMEOUT_S = 600.0       # all workers gone and no replacement placed for this long: give up
 LOCAL_OBJECT_STORE_BYTES = 512 * 2 ** 20     # a Ray started by sim-eval on this machine: keep it small
 NOT_INSTALLED = "Ray is not installed; pip install 'sim-eval[ray]'"
 
@@ -61,6 +63,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> tuple[b
     ray = import_ray()
     if ray.is_initialized():
         return False, 0.0
+    address = address or os.environ.get("RAY_ADDRESS") or None
     check_address(address)
     t = time.perf_counter()
     kw = {"logging_level": logging.WARNING}
@@ -130,11 +133,20 @@ class RayBackend:
         owns, self.init_s = init_ray(self.address)
         self._owns_ray = self._owns_ray or owns
         cpus = int(ray.cluster_resources().get("CPU", 0))
-        if self.workers is None:
-            self.workers = max(1, cpus)
-        elif self.workers > cpus:
+        if self.workers is not None and self.workers > cpus:
             raise BackendError(f"--workers {self.workers}: the Ray cluster has {cpus} CPU(s) and each worker "
                                "takes one")
+        deadline = time.monotonic() + FREE_CPU_WAIT_S      # CPUs of actors just killed come back shortly
+        while True:
+            free = int(ray.available_resources().get("CPU", 0))
+            if free >= (self.workers or cpus) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        if self.workers is None:
+            self.workers = max(1, free)
+        if self.workers > free:     # actors would wait for CPUs that other work holds: say so, do not hang
+            raise BackendError(f"--workers {self.workers}: only {free} of the Ray cluster's {cpus} CPUs are free "
+                               "(each worker takes one)")
         return self.init_s
 
     def start(self, job: Job) -> float:
@@ -203,6 +215,7 @@ class RayBackend:
         attempts.info = self.info
         depth = 1 + job.prefetch
         finished = False
+        stalled = time.monotonic()
         try:
             while True:
                 for a in self._actors:
@@ -219,7 +232,13 @@ class RayBackend:
                     queue.push_front([task])
                 waiting = {a.inflight[0][0]: a for a in self._actors if a.inflight}   # heads finish first
                 waiting.update({a.ready_ref: a for a in self._actors if not a.ready})
-                done, _ = ray.wait(list(waiting), num_returns=1)
+                done, _ = ray.wait(list(waiting), num_returns=1, timeout=5.0)
+                if done or any(a.ready for a in self._actors):
+                    stalled = time.monotonic()
+                elif time.monotonic() - stalled > START_TIMEOUT_S:   # every worker lost and none can be placed
+                    free = int(ray.available_resources().get("CPU", 0))
+                    raise BackendError(f"no Ray worker could be restarted within {START_TIMEOUT_S:g} s "
+                                       f"({free} CPU(s) free in the cluster)")
                 for ref in done:
                     a = waiting[ref]
                     if not a.ready:

@@ -114,6 +114,17 @@ def test_local_processes_give_the_in_process_rows(specs, reference, local2, cras
     assert (tmp_path / "scenarios.yaml").exists()
 
 
+# (before any test that holds the ray2 actors: the cluster has 2 CPUs)
+def test_ray_dataset_export_is_byte_identical(ray_cluster, tmp_path):
+    kw = dict(split="val", n=4, seed=2, resolution="320x180")
+    export_dataset_parallel(tmp_path / "local", **kw)
+    export_dataset_parallel(tmp_path / "ray", backend="ray", workers=2, **kw)
+    files = sorted(p.relative_to(tmp_path / "local") for p in (tmp_path / "local").rglob("*") if p.is_file())
+    assert len(files) == 2 + 4 * 4
+    for rel in files:
+        assert (tmp_path / "ray" / rel).read_bytes() == (tmp_path / "local" / rel).read_bytes(), rel
+
+
 def test_ray_gives_the_in_process_rows(specs, reference, ray2, crashable, tmp_path):
     summary = run_parallel(specs, crashable, tmp_path, backend=ray2, cfg=CFG, quiet=True)
     ref_rows, ref_summary = reference
@@ -128,16 +139,6 @@ def test_local_processes_give_the_in_process_eval_rows(tmp_path):
     par = evaluate_parallel("oracle", tmp_path / "b", workers=2, quiet=True, **kw)
     assert rows_by_id(tmp_path / "b") == rows_by_id(tmp_path / "a")
     assert summary_wo_timing(par) == summary_wo_timing(ref)
-
-
-def test_ray_dataset_export_is_byte_identical(ray_cluster, tmp_path):
-    kw = dict(split="val", n=4, seed=2, resolution="320x180")
-    export_dataset_parallel(tmp_path / "local", **kw)
-    export_dataset_parallel(tmp_path / "ray", backend="ray", workers=2, **kw)
-    files = sorted(p.relative_to(tmp_path / "local") for p in (tmp_path / "local").rglob("*") if p.is_file())
-    assert len(files) == 2 + 4 * 4
-    for rel in files:
-        assert (tmp_path / "ray" / rel).read_bytes() == (tmp_path / "local" / rel).read_bytes(), rel
 
 
 # ---------------------------------------------------------------------------
@@ -334,7 +335,11 @@ def test_other_bad_backend_input():
         ProcessBackend(0)
 
 
-def test_more_ray_workers_than_cpus_is_an_error(ray_cluster):
+def test_more_ray_workers_than_cpus_is_an_error(ray_cluster, ray2, monkeypatch):
+    from sim_eval.backends import ray_backend
     from sim_eval.backends.ray_backend import RayBackend
+    monkeypatch.setattr(ray_backend, "FREE_CPU_WAIT_S", 0.5)
     with pytest.raises(BackendError, match="has 2 CPU"):
         RayBackend(3).start(EpisodeJob(PolicySpec("oracle"), CFG))
+    with pytest.raises(BackendError, match="CPUs are free"):     # ray2 holds both CPUs here
+        RayBackend(1).start(EpisodeJob(PolicySpec("oracle"), CFG))
