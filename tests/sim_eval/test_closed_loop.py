@@ -79,7 +79,6 @@ BEHIND = [{"relation": "behind", "landmark": "a"}]
     (OffsetOracle(dy=-3.2), spec(BEHIND), "wrong_stop"),
     (make_policy("no-target"), spec(BEHIND), "missed"),
     (make_policy("no-target"), spec([], instruction="Stop behind the blue bus."), "declined"),
-    (make_policy("lane-ahead"), spec([], instruction="Stop behind the blue bus."), "false_stop"),
     (OffsetOracle(dx=9.0), spec(BEHIND), "collision"),
     (OffsetOracle(dy=3.4), spec(BEHIND), "offroad"),
     (make_policy("oracle"), spec(BEHIND, max_steps=6), "timeout"),
@@ -91,6 +90,39 @@ def test_each_outcome_is_produced_and_classified(policy, scenario, outcome):
     if outcome == "success":
         assert row["final_distance_m"] < 3.0 and abs(row["final_speed_mps"]) < 0.5
         assert any(f["gt_type"] == "single-target" and f["iou"] > 0.9 for f in row["frames"])
+
+
+class WorldRegionPolicy(Policy):
+    """Sees a fixed world region that is not a target (reads the ego pose from the world)."""
+
+    name = "world-region"
+
+    def __init__(self, region):
+        self.region = np.asarray(region, dtype=float)
+        self.world = None
+
+    def _predict(self, obs):
+        v = self.world.vehicle
+        cam = Camera(obs.camera)
+        uv, z = cam.project_ground(cam.pose(float(v.position[0]), float(v.position[1]), float(v.heading)),
+                                   self.region)
+        if not np.isfinite(uv).all() or (z < 2.0).any():
+            return Prediction(0.0, [])
+        return Prediction(1.0, [uv])
+
+
+def test_stopping_on_a_no_target_episode_is_a_false_stop(monkeypatch):
+    from envs import highway
+    policy = WorldRegionPolicy([[30.0, 3.5], [36.0, 3.5], [36.0, 6.3], [30.0, 6.3]])
+    real = highway.WORLDS["curbside"]
+
+    def make(scene, rng, **kw):
+        policy.world = real(scene, rng, **kw)
+        return policy.world
+    monkeypatch.setitem(highway.WORLDS, "curbside", make)
+    row = run_episode(spec([], landmarks=(), instruction="Stop behind the blue bus."), policy, CFG)
+    assert row["type"] == "no-target" and row["outcome"] == "false_stop"
+    assert row["final_distance_m"] is None and abs(row["final_speed_mps"]) < 0.5
 
 
 @pytest.mark.parametrize("policy, text", [(Raises(), "boom"), (Hangs(), "did not answer"),
