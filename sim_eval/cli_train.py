@@ -17,7 +17,12 @@ import os
 import sys
 from pathlib import Path
 
-from sim_eval.cli import UserError
+from sim_eval.cli import UserError as _CliUserError
+
+
+class UserError(_CliUserError, ValueError):
+    """sim_eval.cli's UserError (one line, exit 2), also a ValueError so that it is
+    reported the same way when the CLI runs as `python -m sim_eval.cli`."""
 
 DEFAULT_CACHE = Path(os.environ.get("SIM_EVAL_CACHE", Path.home() / ".cache" / "sim-eval")) / "gennav"
 
@@ -96,7 +101,7 @@ def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000
 
 def _cmd_train(args) -> int:
     from policies.gennav.train import TrainingError, train
-    if (args.data is None) == (args.split is None):
+    if not args.store and (args.data is None) == (args.split is None):
         raise UserError("give exactly one of --data DIR or --split train --n N")
     if args.split is not None and args.n is None:
         raise UserError("--split needs --n N")
@@ -118,12 +123,22 @@ def _cmd_train(args) -> int:
             fh.write(line + "\n")
     command = "sim-eval " + " ".join(sys.argv[1:]) if sys.argv and "sim-eval" in sys.argv[0] else \
         "sim-eval " + " ".join(args._argv or [])
+    if args.tune_only:
+        from policies.gennav.train import tune_threshold
+        meta = tune_threshold(args.out, va, Path(args.cache or DEFAULT_CACHE) / "features", log=log)
+        print(json.dumps({"exist_threshold": meta["exist_threshold"], "val_msIoU": meta["val"]["msIoU"],
+                          "val_accuracy": meta["val"]["accuracy"]}))
+        return 0
     try:
         res = train(cfg, tr, va, args.out, resume=args.resume, cache_dir=Path(args.cache or DEFAULT_CACHE) / "features",
                     progress=not args.quiet, log=log, meta={"command": command, "preset": args.preset},
-                    limit_train=args.limit, epoch_samples=args.epoch_samples)
+                    limit_train=args.limit, epoch_samples=args.epoch_samples, init_from=args.init_from)
     except TrainingError as exc:
         raise UserError(str(exc)) from None
+    if not args.no_tune and Path(args.out).exists():
+        from policies.gennav.train import tune_threshold
+        meta = tune_threshold(args.out, va, Path(args.cache or DEFAULT_CACHE) / "features", log=log)
+        res["exist_threshold"], res["best_val_msIoU"] = meta["exist_threshold"], meta["val"]["msIoU"]
     print(json.dumps({k: v for k, v in res.items() if k != "history"}) if args.json else
           f"best val msIoU {res['best_val_msIoU']:.2f} in {res['minutes']:.1f} min -> {res['out']}")
     return 0
@@ -153,6 +168,10 @@ def add_train_parser(sub) -> None:
     t.add_argument("--cache", default=None, help=f"data/feature cache (default {DEFAULT_CACHE})")
     t.add_argument("--log", default=None, help="JSON-lines log (default OUT with .log.jsonl)")
     t.add_argument("--resume", action="store_true")
+    t.add_argument("--init-from", default=None, help="fine-tune: start from this checkpoint (same architecture)")
+    t.add_argument("--no-tune", action="store_true", help="keep the existence threshold at 0.5")
+    t.add_argument("--tune-only", action="store_true",
+                   help="only tune the existence threshold of the checkpoint at --out on the validation data")
     t.add_argument("--json", action="store_true")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train, _argv=None)
@@ -205,7 +224,7 @@ ABLATIONS = {
 
 def evaluate_gennav_suite(checkpoints: dict[str, str], split: str = "test", n: int | None = None, seed: int = 0,
                           out: str | Path = "runs/gennav-eval", quiet: bool = False,
-                          baselines: tuple[str, ...] = ()) -> dict:
+                          baselines: tuple[str, ...] = (), threads: int | None = None) -> dict:
     """Open-loop evaluation of several GENNAV checkpoints (full model and ablations)
     and registry baselines on one generated split (generated once), with the
     harness's scoring. Returns {name: summary}."""
@@ -229,7 +248,8 @@ def evaluate_gennav_suite(checkpoints: dict[str, str], split: str = "test", n: i
     for name in baselines:
         results[name] = evaluate(make_policy(name), evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet)
     for name, path in checkpoints.items():
-        pol = GennavPolicy(checkpoint=path, preset=name if name in ("gennav", "gennav-paper") else "gennav")
+        pol = GennavPolicy(checkpoint=path, preset=name if name in ("gennav", "gennav-paper") else "gennav",
+                           threads=threads)
         pol.name = name
         results[name] = evaluate(pol, evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet)
     (Path(out) / "table.json").write_text(json.dumps(results, indent=1, default=str))
@@ -250,7 +270,7 @@ def _cmd_gennav_eval(args) -> int:
             raise UserError(f"checkpoint {v} ({k}): file not found")
     bl = tuple(b for b in (args.baselines or "").split(",") if b)
     res = evaluate_gennav_suite(cks, args.split, args.n, args.seed, args.out, quiet=args.quiet or args.json,
-                                baselines=bl)
+                                baselines=bl, threads=args.threads)
     if args.json:
         print(json.dumps({k: {m: v.get(m) for m in ("msIoU", "P@0.1", "P@0.2", "accuracy", "ms_per_sample")}
                           for k, v in res.items()}))
@@ -271,6 +291,7 @@ def add_gennav_eval_parser(sub) -> None:
     g.add_argument("--only", default=None, help="comma-separated checkpoint names to evaluate")
     g.add_argument("--baselines", default="no-target,lane-ahead,random,gt-existence+lane,oracle",
                    help="comma-separated registry baselines to evaluate on the same samples ('' for none)")
+    g.add_argument("--threads", type=int, default=None, help="torch threads for the GENNAV policies")
     g.add_argument("--json", action="store_true")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(fn=_cmd_gennav_eval)

@@ -122,8 +122,12 @@ def load_checkpoint(path: str | Path, expect: GennavConfig | None = None, model_
             cfg = config_from_dict(d)
         except ConfigError as exc:
             raise CheckpointError(f"checkpoint {path}: bad override: {exc}") from None
-    if expect is not None:
-        diff = _first_diff(config_to_dict(cfg.model), config_to_dict(expect.model), "model.")
+    if expect is not None:   # inference-only settings may differ
+        a, b = config_to_dict(cfg.model), config_to_dict(expect.model)
+        for k in ("exist_threshold", "clip_to_road"):
+            a.pop(k, None)
+            b.pop(k, None)
+        diff = _first_diff(a, b, "model.")
         if diff:
             raise CheckpointError(f"checkpoint {path}: config mismatch at {diff[0]}: checkpoint has {diff[1]!r}, "
                                   f"expected {diff[2]!r}")

@@ -109,12 +109,14 @@ class ModelConfig:
     n_slots: int = 4                           # polygon slots (multi-target)
     n_vertices: int = 4                        # vertices per polygon, clockwise from top-left
     clip_to_road: bool = True                  # at inference, intersect polygons with the road mask
+    exist_threshold: float = 0.5               # on 1 - p(no-target); tuned on validation after training
     dropout: float = 0.1
 
     def _validate(self, path: str) -> None:
         check_range(path, "dim", self.dim, 8, 1024)
         check_range(path, "n_slots", self.n_slots, 1, 8)
         check_range(path, "n_vertices", self.n_vertices, 3, 32)
+        check_range(path, "exist_threshold", self.exist_threshold, 0.01, 0.99)
         w, h = self.input_size
         if w % 16 or h % 16:
             raise ConfigError(f"{path}.input_size" if path else "input_size",

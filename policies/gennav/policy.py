@@ -4,7 +4,8 @@ Takes any frame size (resizing is done inside: the global view at the model's
 `input_size`, LDPM patches cut from the frame scaled to `ldpm.source_width`)
 and returns polygons in the observation's pixel coordinates.
 
-Decoding rule: exist_prob = 1 - p(no-target). If exist_prob >= 0.5 the slots
+Decoding rule: exist_prob = 1 - p(no-target), remapped so that the model's
+`exist_threshold` (tuned on validation) maps to 0.5. If exist_prob >= 0.5 the slots
 with presence >= 0.5 are kept (at least the best one); if p(multi) > p(single)
 at least two are kept, otherwise only the best one. With `clip_to_road` (and a
 road mask in the observation) each polygon is intersected with the road mask
@@ -36,9 +37,17 @@ def default_checkpoint(name: str) -> Path:
     return CHECKPOINT_DIR / f"{name}.pt"
 
 
-def select_slots(class_probs: np.ndarray, presence: np.ndarray) -> list[int]:
+def calibrated_exist_prob(class_probs: np.ndarray, threshold: float = 0.5) -> float:
+    """1 - p(no-target), remapped piecewise-linearly so that `threshold` becomes 0.5
+    (the harness says "exists" at exist_prob >= 0.5)."""
+    p = float(1.0 - class_probs[0])
+    t = float(threshold)
+    return 0.5 * p / t if p < t else 0.5 + 0.5 * (p - t) / (1 - t)
+
+
+def select_slots(class_probs: np.ndarray, presence: np.ndarray, threshold: float = 0.5) -> list[int]:
     """Slot indices to output for one sample (see module docstring)."""
-    if 1.0 - class_probs[0] < 0.5:
+    if calibrated_exist_prob(class_probs, threshold) < 0.5:
         return []
     order = list(np.argsort(-presence))
     k = max(1, int((presence >= 0.5).sum()))
@@ -120,7 +129,7 @@ class GennavPolicy(Policy):
         lg = out["exist_logits"][i]
         p = np.exp(lg - lg.max())
         p = p / p.sum()
-        exist_prob = float(1.0 - p[0])
+        exist_prob = calibrated_exist_prob(p, m.exist_threshold)
         road = obs.road if (m.clip_to_road and obs.road is not None) else None
         meta = {"class": CLASSES[int(np.argmax(p))]}
         if m.decoder == "pixel":
@@ -134,7 +143,7 @@ class GennavPolicy(Policy):
             polys = [c.reshape(-1, 2).astype(np.float64) + 0.5 for c in cs if len(c) >= 3]
             return Prediction(exist_prob, polys, p, mask.astype(bool), meta)
         pres = 1 / (1 + np.exp(-out["presence_logits"][i]))
-        slots = select_slots(p, pres)
+        slots = select_slots(p, pres, m.exist_threshold)
         polys = []
         for s in slots:
             poly = out["vertices"][i, s].astype(np.float64) * np.array([W, H])

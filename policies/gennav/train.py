@@ -211,8 +211,10 @@ def _fill(mask_hw, poly_norm) -> np.ndarray:
     return m
 
 
-def predictions_to_masks(cfg, out: dict, road_small: np.ndarray | None) -> tuple[np.ndarray, list[np.ndarray]]:
+def predictions_to_masks(cfg, out: dict, road_small: np.ndarray | None,
+                         threshold: float | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """Existence (bool per sample) and predicted masks at VAL_MASK_SIZE."""
+    thr = cfg.model.exist_threshold if threshold is None else threshold
     mw, mh = VAL_MASK_SIZE
     lg = out["exist_logits"]
     p = np.exp(lg - lg.max(1, keepdims=True))
@@ -221,10 +223,10 @@ def predictions_to_masks(cfg, out: dict, road_small: np.ndarray | None) -> tuple
     for i in range(len(p)):
         if cfg.model.decoder == "pixel":
             mk = cv2.resize((out["mask_logits"][i, 0] > 0).astype(np.uint8), (mw, mh), interpolation=cv2.INTER_NEAREST)
-            e = p[i, 0] < 0.5
+            e = (1 - p[i, 0]) >= thr
         else:
             pres = 1 / (1 + np.exp(-out["presence_logits"][i]))
-            sl = select_slots(p[i], pres)
+            sl = select_slots(p[i], pres, thr)
             mk = np.zeros((mh, mw), np.uint8)
             for s in sl:
                 mk |= _fill((mh, mw), out["vertices"][i, s])
@@ -283,16 +285,51 @@ def run_model(model: Gennav, cfg: GennavConfig, store: Store, texts: TextTable, 
     return {k: np.concatenate(v) for k, v in outs.items()}
 
 
-def validate(model, cfg, store: Store, texts: TextTable, tidx, feats) -> dict:
-    out = run_model(model, cfg, store, texts, tidx, feats)
+def _road_small(cfg, store):
+    if not cfg.model.clip_to_road:
+        return None
     mw, mh = VAL_MASK_SIZE
-    road_small = None
-    if cfg.model.clip_to_road:
-        road_small = np.stack([cv2.resize(r, (mw, mh), interpolation=cv2.INTER_AREA) > 127
-                               for r in store["road"][:]]).astype(np.uint8)
-    exists, masks = predictions_to_masks(cfg, out, road_small)
+    return np.stack([cv2.resize(r, (mw, mh), interpolation=cv2.INTER_AREA) > 127
+                     for r in store["road"][:]]).astype(np.uint8)
+
+
+def validate(model, cfg, store: Store, texts: TextTable, tidx, feats, out: dict | None = None,
+             threshold: float | None = None, road_small=None) -> dict:
+    out = out if out is not None else run_model(model, cfg, store, texts, tidx, feats)
+    road_small = road_small if road_small is not None else _road_small(cfg, store)
+    exists, masks = predictions_to_masks(cfg, out, road_small, threshold)
     rows = msiou_rows(exists, masks, store["gt_small"][:], store["type"][:], store["distance"][:])
     return summarize_rows(rows)
+
+
+THRESHOLDS = tuple(round(x, 2) for x in np.arange(0.30, 0.86, 0.05))
+
+
+def tune_threshold(ckpt: str | Path, val_store: Store, cache_dir: str | Path, log=None) -> dict:
+    """Pick the existence threshold with the best validation msIoU for the checkpoint
+    at `ckpt` and write it back into the checkpoint's config (and meta)."""
+    import dataclasses
+    from policies.gennav.checkpoint import load_checkpoint
+    model, cfg, meta = load_checkpoint(ckpt)
+    cache_dir = Path(cache_dir)
+    enc = make_text_encoder(cfg.model.text)
+    tcache = TextCache(enc, cache_dir / f"text-{enc.key()}.pt")
+    va_idx, va_items = embed_store_texts(val_store, tcache)
+    texts = TextTable(va_items, cfg.model.text.max_tokens)
+    feats = cached_features(model, cfg, val_store, cache_dir, progress=False) if model.frozen_backbone() else None
+    out = run_model(model, cfg, val_store, texts, np.asarray(va_idx), feats)
+    rs = _road_small(cfg, val_store)
+    scores = {t: validate(model, cfg, val_store, texts, va_idx, feats, out, t, rs) for t in THRESHOLDS}
+    best_t = max(scores, key=lambda t: (scores[t]["msIoU"], -abs(t - 0.5)))
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exist_threshold=float(best_t)))
+    model.cfg = cfg.model
+    meta = dict(meta, val_at_0_5=scores[0.5], val=scores[best_t], exist_threshold=float(best_t),
+                threshold_sweep={str(t): round(v["msIoU"], 3) for t, v in scores.items()})
+    save_checkpoint(ckpt, model, cfg, meta)
+    if log:
+        log(json.dumps({"tuned_threshold": best_t, "val_msIoU": scores[best_t]["msIoU"],
+                        "val_msIoU_at_0.5": scores[0.5]["msIoU"]}))
+    return meta
 
 
 # -- schedule ------------------------------------------------------------------------
@@ -330,7 +367,8 @@ def _check_store(cfg: GennavConfig, store: Store) -> None:
 
 def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Path, resume: bool = False,
           cache_dir: str | Path | None = None, progress: bool = True, log=None, meta: dict | None = None,
-          limit_train: int | None = None, epoch_samples: int | None = None) -> dict:
+          limit_train: int | None = None, epoch_samples: int | None = None,
+          init_from: str | Path | None = None) -> dict:
     tc = cfg.train
     out = Path(out)
     last = out.with_name(out.name + ".last")
@@ -353,6 +391,11 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     tr_idx, va_idx = np.asarray(tr_idx), np.asarray(va_idx)
 
     model = build_model(cfg, train_store, tr_items, list(tr_idx))
+    if init_from is not None:   # fine-tune: start from a trained checkpoint of the same architecture
+        from policies.gennav.checkpoint import load_checkpoint
+        init, icfg, _ = load_checkpoint(init_from, expect=cfg)
+        model.load_state_dict(init.state_dict(), strict=True)
+        log(f"initialised from {init_from}")
     feats_tr = feats_va = None
     if model.frozen_backbone():
         feats_tr = cached_features(model, cfg, train_store, cache_dir, progress=progress, n=limit_train)

@@ -71,7 +71,7 @@ def test_matching_picks_the_cheapest_permutation():
     assert slot_of[0, :2].tolist() == [1, 0]
 
 
-@pytest.fixture()
+@pytest.fixture(autouse=True)
 def one_thread():
     n = torch.get_num_threads()
     torch.set_num_threads(1)   # small tensors: 1 thread is faster, and immune to busy cores
