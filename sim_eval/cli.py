@@ -8,7 +8,7 @@ import os
 import sys
 
 
-class UserError(Exception):
+class UserError(ValueError):
     """An error caused by the user's input: printed as one line, exit 2."""
 
 

@@ -50,6 +50,23 @@ def scenario_type(spec: ScenarioSpec) -> str:
 
 
 def _call(policy: Policy, obs, timeout: float, pool):
+    """The policy's answer within `timeout` seconds. In the main thread an
+    interval timer interrupts a hung call (torch runs at full speed there; in a
+    helper thread its CPU kernels ran ~2x slower here); elsewhere a given
+    thread pool enforces the timeout."""
+    import signal
+    import threading
+    if pool is None and timeout and threading.current_thread() is threading.main_thread() \
+            and hasattr(signal, "setitimer"):
+        def _alarm(signum, frame):
+            raise PolicyTimeout(f"policy did not answer within {timeout:g} s")
+        old = signal.signal(signal.SIGALRM, _alarm)
+        signal.setitimer(signal.ITIMER_REAL, timeout)
+        try:
+            return policy.predict(obs)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old)
     if pool is None:
         return policy.predict(obs)
     fut = pool.submit(policy.predict, obs)

@@ -125,7 +125,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
     from sim_eval.report.runs import save_scenarios; save_scenarios(out, specs, cfg)  # noqa: E702 (for reports/replay)
     from tqdm import tqdm
     import concurrent.futures as futures
-    pool = futures.ThreadPoolExecutor(max_workers=1) if cfg.policy_timeout_s else None
+    pool = None   # the episode runner times policy calls out itself (interval timer)
     bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True)
     try:
         with RowWriter(results) as writer:

@@ -94,7 +94,10 @@ class GennavPolicy(Policy):
             self.meta, self.checkpoint = {}, None
         self.model, self.cfg = model.eval(), cfg
         m = cfg.model
-        self.requirements = Requirements(rgb=True, depth=m.depth_on, road=m.road_on or m.clip_to_road)
+        # trained on 640x360 frames (LDPM patches are placed in that frame): the
+        # harness resizes bigger frames and maps the polygons back
+        self.requirements = Requirements(rgb=True, depth=m.depth_on, road=m.road_on or m.clip_to_road,
+                                         resolution=(640, 360))
         self.text = text_cache or TextCache(make_text_encoder(m.text))
         self._rng = np.random.default_rng(0)
 

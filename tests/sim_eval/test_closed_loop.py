@@ -168,3 +168,8 @@ def test_bad_suite_file_is_rejected_before_any_episode(tmp_path):
                    "side: right, s_m: 20}]}\n")
     with pytest.raises(ValueError, match="category"):
         load_episodes(bad)
+
+
+def test_a_hung_policy_is_timed_out_in_the_main_thread_too():
+    row = run_episode(spec(BEHIND), Hangs(), LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=0.5))
+    assert row["status"] == "policy_error" and "did not answer within 0.5 s" in row["error"]
