@@ -135,15 +135,8 @@ def _after_eval(orig):
 
 
 def _positive(name):
-    def conv(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive integer") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} {v}: must be a positive integer")
-        return v
-    return conv
+    from sim_eval.cli import _positive as positive   # one definition of the check
+    return positive(name)
 
 
 def add_report_parsers(subparsers) -> None:

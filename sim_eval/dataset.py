@@ -280,6 +280,45 @@ def _prepare_out(out: str | Path, overwrite: bool) -> Path:
     return out
 
 
+def _make_tmp(out: Path) -> Path:
+    """A temporary sibling of `out` with the sample subdirectories."""
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
+    except OSError as exc:
+        raise DatasetError(f"--out {out}: cannot create a directory beside it ({exc.strerror or exc})") from None
+    for sub in SUBDIRS.values():
+        (tmp / sub).mkdir()
+    return tmp
+
+
+def _export_info(split: str, n: int, seed: int, start: int, camera, mix, family_mix) -> dict:
+    return {"format": FORMAT, "format_version": FORMAT_VERSION, "split": split, "n": n, "seed": int(seed),
+            "start": int(start), "width": camera.width, "height": camera.height, "mix": mix,
+            "family_mix": family_mix, "phrasing": SPLIT_PHRASING[split],
+            "description": "GRiN-Sim: simulated GRiN-Drive-style GRNR benchmark (sim-eval)"}
+
+
+def _publish(tmp: Path, out: Path, records: list[dict], info: dict) -> None:
+    """Write the annotations and README into `tmp`, then swap it in as `out`."""
+    (tmp / ANNOTATIONS).write_text(_dumps(to_coco(records, info)))
+    (tmp / "README.md").write_text(_readme(info))
+    if out.exists():
+        old = out.absolute().parent / f".{out.name}.old-{os.getpid()}"
+        os.rename(out, old)
+        os.rename(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.rename(tmp, out)
+
+
+def _export_summary(out: Path, split: str, n: int, seed: int, camera, records: list[dict], t0: float) -> dict:
+    seconds = time.perf_counter() - t0
+    types = Counter(r["type"] for r in records)
+    return {"out": str(out), "split": split, "n": n, "seed": int(seed), "width": camera.width,
+            "height": camera.height, "types": dict(sorted(types.items())), "seconds": round(seconds, 3),
+            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None}
+
+
 def export_dataset(out: str | Path, split: str, n: int | None = None, seed: int = 0, resolution=None,
                    mix=None, workers: int = 1, overwrite: bool = False, quiet: bool = True,
                    start: int = 0, family_mix: dict[str, float] | None = None) -> dict:
@@ -297,40 +336,19 @@ def export_dataset(out: str | Path, split: str, n: int | None = None, seed: int 
     family_mix = dict(family_mix or FAMILY_MIX)
     out = _prepare_out(out, overwrite)
     t0 = time.perf_counter()
+    tmp = _make_tmp(out)
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
-    except OSError as exc:
-        raise DatasetError(f"--out {out}: cannot create a directory beside it ({exc.strerror or exc})") from None
-    try:
-        for sub in SUBDIRS.values():
-            (tmp / sub).mkdir()
         jobs = ((split, i, int(seed), camera, mix, family_mix, str(tmp)) for i in range(start, start + n))
         it = ordered_map(_export_job, jobs, workers, chunksize=8)
         if not quiet:
             from tqdm import tqdm
             it = tqdm(it, total=n, desc=f"dataset {split}", unit="sample", dynamic_ncols=True)
         records = list(it)
-        info = {"format": FORMAT, "format_version": FORMAT_VERSION, "split": split, "n": n, "seed": int(seed),
-                "start": int(start), "width": camera.width, "height": camera.height, "mix": mix,
-                "family_mix": family_mix, "phrasing": SPLIT_PHRASING[split],
-                "description": "GRiN-Sim: simulated GRiN-Drive-style GRNR benchmark (sim-eval)"}
-        (tmp / ANNOTATIONS).write_text(_dumps(to_coco(records, info)))
-        (tmp / "README.md").write_text(_readme(info))
-        if out.exists():
-            old = out.absolute().parent / f".{out.name}.old-{os.getpid()}"
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
+        _publish(tmp, out, records, _export_info(split, n, seed, start, camera, mix, family_mix))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    seconds = time.perf_counter() - t0
-    types = Counter(r["type"] for r in records)
-    return {"out": str(out), "split": split, "n": n, "seed": int(seed), "width": camera.width,
-            "height": camera.height, "types": dict(sorted(types.items())), "seconds": round(seconds, 3),
-            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None}
+    return _export_summary(out, split, n, seed, camera, records, t0)
 
 
 # ---------------------------------------------------------------------------

@@ -235,10 +235,7 @@ def export_dataset_parallel(out, split: str, n: int | None = None, seed: int = 0
     (its own process pool); Ray workers generate and encode the samples and
     send the PNG bytes back: the driver writes every file (no shared disk
     needed) and annotations.json is byte-identical to a local export."""
-    import os
     import shutil
-    import tempfile
-    from collections import Counter
 
     from sim_eval import dataset as ds
     if isinstance(backend, str) and backend == "local":
@@ -257,13 +254,8 @@ def export_dataset_parallel(out, split: str, n: int | None = None, seed: int = 0
     t0 = time.perf_counter()
     with _Use(backend, workers, address, retries) as be:
         be.start(job)
+        tmp = ds._make_tmp(out)
         try:
-            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
-        except OSError as exc:
-            raise ds.DatasetError(f"--out {out}: cannot create a directory beside it ({exc.strerror or exc})") from None
-        try:
-            for sub in ds.SUBDIRS.values():
-                (tmp / sub).mkdir()
             records: dict[int, dict] = {}
             from tqdm import tqdm
             bar = tqdm(total=n, disable=quiet, desc=f"dataset {split} [{be.name} x{be.workers}]", unit="sample",
@@ -277,24 +269,8 @@ def export_dataset_parallel(out, split: str, n: int | None = None, seed: int = 0
                 bar.update(1)
             bar.close()
             recs = [records[i] for i in range(n)]
-            info = {"format": ds.FORMAT, "format_version": ds.FORMAT_VERSION, "split": split, "n": n,
-                    "seed": int(seed), "start": 0, "width": camera.width, "height": camera.height, "mix": mix,
-                    "family_mix": family_mix, "phrasing": ds.SPLIT_PHRASING[split],
-                    "description": "GRiN-Sim: simulated GRiN-Drive-style GRNR benchmark (sim-eval)"}
-            (tmp / ds.ANNOTATIONS).write_text(ds._dumps(ds.to_coco(recs, info)))
-            (tmp / "README.md").write_text(ds._readme(info))
-            if out.exists():
-                old = out.absolute().parent / f".{out.name}.old-{os.getpid()}"
-                os.rename(out, old)
-                os.rename(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.rename(tmp, out)
+            ds._publish(tmp, out, recs, ds._export_info(split, n, seed, 0, camera, mix, family_mix))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    seconds = time.perf_counter() - t0
-    types = Counter(r["type"] for r in recs)
-    return {"out": str(out), "split": split, "n": n, "seed": int(seed), "width": camera.width,
-            "height": camera.height, "types": dict(sorted(types.items())), "seconds": round(seconds, 3),
-            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None}
+    return ds._export_summary(out, split, n, seed, camera, recs, t0)
