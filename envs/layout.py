@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs import fastrng
+
 from envs.families import curbside, parking
 from envs.scene import polygons_overlap
 from envs.spec import LandmarkSpec
@@ -18,10 +20,17 @@ PARK_CATEGORIES = ("car", "van", "pedestrian", "cyclist", "cone")
 PARK_WEIGHTS = np.array([0.62, 0.15, 0.1, 0.05, 0.08])
 
 
+_CDFS: dict[bytes, np.ndarray] = {}
+
+
 def _choice(rng: np.random.Generator, items, weights=None):
     if weights is None:
         return items[int(rng.integers(len(items)))]
-    return items[int(rng.choice(len(items), p=weights / weights.sum()))]
+    key = weights.tobytes()
+    cum = _CDFS.get(key)
+    if cum is None:
+        cum = _CDFS[key] = fastrng.cdf(weights)
+    return items[fastrng.weighted_index(rng, weights, cum)]
 
 
 def curbside_landmark(rng: np.random.Generator, lid: str, s_range=(10.0, 85.0), **fixed) -> LandmarkSpec:
@@ -30,7 +39,7 @@ def curbside_landmark(rng: np.random.Generator, lid: str, s_range=(10.0, 85.0), 
     return LandmarkSpec(
         id=lid, category=cat, color=fixed.get("color") or _choice(rng, COLORS),
         side=fixed.get("side") or _choice(rng, ("left", "right")),
-        s_m=float(round(fixed.get("s_m") if fixed.get("s_m") is not None else rng.uniform(*s_range), 1)),
+        s_m=float(round(fixed.get("s_m") if fixed.get("s_m") is not None else fastrng.uniform(rng, *s_range), 1)),
         place=place if place != "lane" or cat in ("pedestrian", "cyclist") else None,
     )
 

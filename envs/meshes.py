@@ -227,6 +227,16 @@ def landmark_mesh(category: str, color: str | None) -> Mesh:
     return _BUILDERS[category](rgb)
 
 
+def warm_landmark_meshes() -> int:
+    """Build (and cache) the mesh of every category and colour: a one-time
+    cost of about half a second that benchmarks pay before timing."""
+    from envs.vocab import CATEGORIES, COLORS
+    for cat in CATEGORIES:
+        for color in (None, *COLORS):
+            landmark_mesh(cat, color)
+    return landmark_mesh.cache_info().currsize
+
+
 def box_mesh(length: float, width: float, height: float, color, base: float = 0.0) -> Mesh:
     """A plain box (buildings, walls, traffic without a category)."""
     b = _Builder()

@@ -40,7 +40,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from envs import raster
+from envs import fastrng, raster
 from envs.camera import NEAR_M, Camera
 from envs.families import curbside, family_module, parking
 from envs.families.common import REGION_CLEARANCE_M
@@ -58,6 +58,21 @@ SPLITS = ("train", "val", "test", "test-paraphrase")
 SPLIT_CODES = {"train": 101, "val": 102, "test": 103, "test-paraphrase": 104}
 SPLIT_PHRASING = {"train": "base", "val": "base", "test": "base", "test-paraphrase": "paraphrase"}
 DEFAULT_SIZES = {"train": 14973, "val": 1413, "test": 758, "test-paraphrase": 758}   # GRiN-Drive
+
+
+@lru_cache(maxsize=1)
+def generator_fingerprint() -> str:
+    """A hash of the generator's source (every module of `envs`): caches of
+    generated samples (training stores) are keyed by it, so that editing the
+    generator never silently reuses samples drawn by an older version."""
+    import hashlib
+    from pathlib import Path
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
 SAMPLE_TYPES = ("no-target", "single-target", "multi-target")
 DEFAULT_MIX = {"no-target": 0.34, "single-target": 0.44, "multi-target": 0.22}  # ~2/3 with targets
 FAMILY_MIX = {"curbside": 0.7, "parking": 0.3}
@@ -132,8 +147,7 @@ def sample_type(index: int, mix: dict[str, float] | None = None) -> str:
 
 def _weighted(rng: np.random.Generator, table: dict[str, float]) -> str:
     keys = list(table)
-    p = np.array([table[k] for k in keys], dtype=np.float64)
-    return keys[int(rng.choice(len(keys), p=p / p.sum()))]
+    return keys[fastrng.weighted_index(rng, [table[k] for k in keys])]
 
 
 def _pick(rng: np.random.Generator, items):
@@ -567,9 +581,9 @@ def _new_landmark(lay: _Layout, rng: np.random.Generator, category: str, color: 
         if lay.family == "curbside":
             ex = view.C[0]
             if near is not None and float(rng.random()) < 0.7:
-                s = near + float(rng.uniform(-14.0, 14.0))
+                s = near + fastrng.uniform(rng, -14.0, 14.0)
             else:
-                s = ex + float(rng.uniform(9.0, 34.0))
+                s = ex + fastrng.uniform(rng, 9.0, 34.0)
             s = float(round(min(max(s, ex + 7.0), ex + 38.0), 1))
             spec = LandmarkSpec(id=lid, category=category, color=color, side=side, s_m=s,
                                 place=_raw_place("curbside", category, dplace))

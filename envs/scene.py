@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from envs.config import ConfigError
@@ -23,10 +25,11 @@ def rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
 
 
 def oriented_rect(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
-    c, s = np.cos(heading), np.sin(heading)
-    local = np.array([[-length / 2, -width / 2], [length / 2, -width / 2],
-                      [length / 2, width / 2], [-length / 2, width / 2]])
-    return np.column_stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]])
+    """Corners of a length x width rectangle centred at (x, y), rotated by heading."""
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = length / 2, width / 2
+    return np.array([[x + c * -hl - s * -hw, y + s * -hl + c * -hw], [x + c * hl - s * -hw, y + s * hl + c * -hw],
+                     [x + c * hl - s * hw, y + s * hl + c * hw], [x + c * -hl - s * hw, y + s * -hl + c * hw]])
 
 
 def polygons_overlap(a: np.ndarray, b: np.ndarray, margin: float = 0.0) -> bool:

@@ -90,7 +90,9 @@ def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000
         return tr, va
     if split != "train":
         raise UserError(f"--split {split!r}: training uses --split train")
-    key = _store_key(cfg, {"split": split, "n": n, "val_n": val_n, "seed": seed})
+    from envs.samples import generator_fingerprint
+    key = _store_key(cfg, {"split": split, "n": n, "val_n": val_n, "seed": seed,
+                           "generator": generator_fingerprint()})
     root = cache / f"gen-{key}"
     if (root / "train" / "meta.json").exists() and (root / "val" / "meta.json").exists():
         return Store(root / "train"), Store(root / "val")

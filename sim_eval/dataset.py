@@ -664,6 +664,8 @@ def bench_dataset(n: int = 400, workers: int = 1, resolution=None, split: str = 
         pass
     with tempfile.TemporaryDirectory(prefix="sim-eval-bench-") as d:
         warm = Path(d) / "warm"
+        from envs.meshes import warm_landmark_meshes
+        warm_landmark_meshes()
         export_dataset(warm, split, 2, seed=seed + 1, resolution=(camera.width, camera.height))  # JIT, caches
         out = Path(d) / "out"
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from envs import fastrng
 from envs.families.common import check_landmarks, resolve_targets
 from envs.config import at
 from envs.scene import GroundPatch, LayoutError, PlacedLandmark, Prop, Scene, rect
@@ -140,14 +141,14 @@ def _buildings(rng: np.random.Generator) -> list[Prop]:
     for sign in (-1.0, 1.0):
         x = X_MIN
         while x < X_MAX:
-            length = float(rng.uniform(10, 26))
-            depth = float(rng.uniform(8, 14))
-            height = float(rng.uniform(7, 22))
-            setback = float(rng.uniform(0.5, 2.0))
+            length = fastrng.uniform(rng, 10, 26)
+            depth = fastrng.uniform(rng, 8, 14)
+            height = fastrng.uniform(rng, 7, 22)
+            setback = fastrng.uniform(rng, 0.5, 2.0)
             y = sign * (WALK_OUT + setback + depth / 2)
             color = BUILDINGS[int(rng.integers(len(BUILDINGS)))]
             props.append(Prop(x + length / 2, y, 0.0, length, depth, height, color))
-            x += length + float(rng.uniform(0.0, 4.0))
+            x += length + fastrng.uniform(rng, 0.0, 4.0)
     return props
 
 
