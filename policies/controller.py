@@ -45,11 +45,17 @@ class ControllerConfig:
     preview_s: float = 0.3              # curvature feed-forward looks this far ahead
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
     stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
+    lane_bias_m: float = 0.4            # aim this much short of the region centre, across the road
+    settle_m: float = 3.0               # a lateral S ends this far before the stop point
     max_range_m: float = 70.0           # ignore measurements beyond
     fuse_radius_m: float = 4.0
     min_weight: float = 1.0 / 60.0 ** 2  # one measurement at 60 m
     decay: float = 0.8                  # per grounding step with a detection
-    confirm_frames: int = 1
+    # existence evidence per region, the sum of logit(exist_prob) over its sightings (a miss while
+    # it is in view adds logit(p) too, at most miss_penalty): one sighting at p = 0.95 confirms
+    confirm_evidence: float = 3.0       # ... a region becomes the goal
+    commit_evidence: float = 4.0        # ... the car leaves its lane for it
+    miss_penalty: float = 0.5
     decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
     weak_hits: int = 2                  # a goal seen this often or less is weak
     vanish_latch_m: float = 12.0        # a goal this close that vanishes twice is latched, not dropped
@@ -69,6 +75,7 @@ class GoalHypothesis:
     last_range: float = 0.0
     extent: np.ndarray = field(default_factory=lambda: np.zeros(2))  # along / across the road, m
     across_span: tuple[float, float] = (math.inf, -math.inf)  # union of seen across-road coordinates
+    evidence: float = 0.0     # summed existence log-odds (see ControllerConfig.confirm_evidence)
 
     def update(self, xy: np.ndarray, angle: float, w: float, rng: float, extent: np.ndarray,
                span: tuple[float, float]) -> None:
@@ -153,12 +160,18 @@ class GoalController:
         self.state = ControllerState(lane_y=lane_y, road_heading=road_heading)
 
     # -- perception -> goal ---------------------------------------------
-    def observe(self, ego: tuple[float, float, float], exists: bool, polygons: list[np.ndarray]) -> None:
+    def observe(self, ego: tuple[float, float, float], exists: bool, polygons: list[np.ndarray],
+                exist_prob: float | None = None) -> None:
+        """One grounding step: the policy's answer for the frame taken at `ego`.
+        `exist_prob` (default: 0.99 if `exists` else 0.01) weighs the sighting."""
         st, cfg = self.state, self.cfg
         if st.latched:
             return
         x, y, h = ego
         pose = self.camera.pose(x, y, h)
+        p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
+        p = min(max(float(p), 0.01), 0.99)
+        log_odds = math.log(p / (1 - p))
         meas = []
         if exists:
             for p in polygons:
@@ -177,6 +190,13 @@ class GoalController:
                 meas.append((c, ang, 1.0 / max(rng, cfg.trust_range_m) ** 2, rng, ext, span))
         if not meas:
             st.no_target_streak += 1
+            for hyp in st.hypotheses:       # not seen though in view: evidence against it
+                if self._in_view(pose, hyp.xy):
+                    hyp.evidence += max(min(log_odds, 0.0), -cfg.miss_penalty)
+            goal = st.goal
+            if goal is not None and goal.evidence < cfg.confirm_evidence:
+                st.goal, st.path = None, None        # no longer believed
+            self._choose_goal(ego)
             goal = st.goal
             if goal is not None:
                 dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
@@ -195,9 +215,12 @@ class GoalController:
                 if d < cfg.fuse_radius_m and (best is None or d < best[0]):
                     best = (d, hyp)
             if best is None:
-                st.hypotheses.append(GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext, span))
+                hyp = GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext, span)
+                st.hypotheses.append(hyp)
             else:
-                best[1].update(np.asarray(c, float), ang, w, rng, ext, span)
+                hyp = best[1]
+                hyp.update(np.asarray(c, float), ang, w, rng, ext, span)
+            hyp.evidence += log_odds
         self._choose_goal(ego)
 
     def _choose_goal(self, ego) -> None:
@@ -205,7 +228,7 @@ class GoalController:
         x, y, h = ego
         fwd = np.array([math.cos(h), math.sin(h)])
         ahead = [hy for hy in st.hypotheses
-                 if hy.weight >= cfg.min_weight and hy.hits >= cfg.confirm_frames
+                 if hy.weight >= cfg.min_weight and hy.evidence >= cfg.confirm_evidence
                  and float((hy.xy - np.array([x, y])) @ fwd) > 1.0]
         if not ahead:
             return
@@ -215,6 +238,13 @@ class GoalController:
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
         if dist < cfg.latch_distance_m:
             st.latched = True
+
+    def _in_view(self, pose, xy: np.ndarray, margin_px: float = 8.0) -> bool:
+        uv, _ = self.camera.project_ground(pose, xy)
+        u, v = float(uv[0, 0]), float(uv[0, 1])
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return False
+        return margin_px <= u <= self.camera.width - margin_px and margin_px <= v <= self.camera.height - margin_px
 
     # -- planning ---------------------------------------------------------
     def _plan(self, ego, goal: GoalHypothesis) -> tuple[np.ndarray, np.ndarray]:
@@ -231,7 +261,9 @@ class GoalController:
         v0 = lane_v if abs(vy - lane_v) < 0.6 else vy
         if not self.is_across(goal):
             ug += cfg.stop_ahead_m          # more room behind; still well inside a 6 m region
-            u, v = _s_curve(ux, v0, ug, vg, cfg.s_curve_radius_m)
+            if abs(vg - v0) > cfg.lane_bias_m:
+                vg -= math.copysign(cfg.lane_bias_m, vg - v0)   # keep the body clear of what borders it
+            u, v = _s_curve(ux, v0, ug - cfg.settle_m, vg, cfg.s_curve_radius_m)
         else:
             R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
@@ -286,7 +318,7 @@ class GoalController:
                 commit = ug - cfg.turn_radius_m - 3.0
             else:
                 commit = self.merge_start()
-            if commit is not None and u_ego >= commit - 1.0:
+            if commit is not None and u_ego >= commit - 1.0 and st.goal.evidence >= cfg.commit_evidence:
                 st.latched = True            # committed: the path leaves the lane / turns in now
         path = st.path
         p = np.array([x, y])

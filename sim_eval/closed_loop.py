@@ -141,11 +141,12 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             timing["policy_ms"] += (t2 - t1) * 1000
             fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
             frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
+                           "exist_prob": round(float(pred.exist_prob), 4),
                            "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
                            "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
                            "pred_polygons": row_polygons(pred.polygons)})
-            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []))
+            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob))
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
             timing["control_ms"] += (time.perf_counter() - t2) * 1000

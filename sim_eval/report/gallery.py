@@ -78,14 +78,16 @@ def png_uri(png: bytes) -> str:
 # --------------------------------------------------------------- closed loop
 
 def gallery_frame(row: dict) -> dict | None:
-    """The frame record to show for an episode: the middle of those where a
-    target is in view, else the middle one."""
+    """The frame record to show for an episode: of those where a target is in
+    view, the one where target and prediction cover the most pixels (the
+    clearest picture); else the middle frame."""
     frames = row.get("frames") or []
     if not frames:
         return None
     present = [f for f in frames if f.get("gt_type") != "no-target"]
-    pool = present or frames
-    return pool[len(pool) // 2]
+    if present:
+        return max(present, key=lambda f: (f.get("union") or 0, -abs(frames.index(f) - len(frames) // 2)))
+    return frames[len(frames) // 2]
 
 
 def failure_frame(row: dict) -> dict | None:
