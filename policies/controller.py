@@ -44,7 +44,7 @@ class ControllerConfig:
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
     preview_s: float = 0.3              # curvature feed-forward looks this far ahead
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
-    stop_ahead_m: float = 1.5           # stop this far past the region centre (along the road)
+    stop_ahead_m: float = 0.0           # stop this far past the region centre (along the road)
     lane_bias_m: float = 0.4            # aim this much short of the region centre, across the road
     settle_m: float = 3.0               # a lateral S ends this far before the stop point
     max_range_m: float = 70.0           # ignore measurements beyond
@@ -318,7 +318,10 @@ class GoalController:
                 commit = ug - cfg.turn_radius_m - 3.0
             else:
                 commit = self.merge_start()
-            if commit is not None and u_ego >= commit - 1.0 and st.goal.evidence >= cfg.commit_evidence:
+            if commit is not None and u_ego >= commit - 1.0:
+                if st.goal.evidence < cfg.commit_evidence:
+                    # not sure enough to leave the lane: hold it, slowly, and keep looking
+                    return self._lane_keep(ego, speed, cfg.approach_speed_mps)
                 st.latched = True            # committed: the path leaves the lane / turns in now
         path = st.path
         p = np.array([x, y])

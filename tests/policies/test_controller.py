@@ -77,3 +77,49 @@ def test_ground_polygon_round_trip_and_axis():
     np.testing.assert_allclose(c, [23.0, 4.9], atol=1e-6)
     assert abs(np.sin(ang)) < 1e-6 and abs(area - 6 * 2.8) < 1e-6
     assert ground_polygon(cam, pose, np.array([[0, 0], [1, np.nan], [2, 2]]), 70.0) is None
+
+
+def _sight(ctrl, ego, world_poly, p):
+    cam = Camera(CAM)
+    uv, _ = cam.project_ground(cam.pose(*ego), world_poly)
+    ctrl.observe(ego, p >= 0.5, [uv], p)
+
+
+REGION = np.array([[30.0, 3.5], [36.0, 3.5], [36.0, 6.3], [30.0, 6.3]])
+
+
+def test_a_hesitant_sighting_is_not_a_goal_but_repeated_ones_are():
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    _sight(ctrl, (0.0, 1.75, 0.0), REGION, 0.75)         # log-odds 1.1 < 3: not yet believed
+    assert ctrl.declined
+    _sight(ctrl, (1.0, 1.75, 0.0), REGION, 0.8)
+    assert ctrl.declined
+    _sight(ctrl, (2.0, 1.75, 0.0), REGION, 0.8)          # 1.1 + 1.39 + 1.39 >= 3
+    assert not ctrl.declined
+    np.testing.assert_allclose(ctrl.state.goal.xy, [33.0, 4.9], atol=0.3)
+
+
+def test_a_confident_sighting_is_a_goal_and_misses_in_view_undo_it():
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    _sight(ctrl, (0.0, 1.75, 0.0), REGION, 0.99)
+    assert not ctrl.declined
+    for k in range(4):                                   # in view, not seen: 4.6 - 4 * 0.5 < 3
+        ctrl.observe((0.5 * (k + 1), 1.75, 0.0), False, [], 0.02)
+    assert ctrl.declined
+
+
+def test_an_unconfirmed_goal_keeps_the_car_in_its_lane():
+    """Below the commit evidence the car holds its lane (slowly) where the path would leave it."""
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    _sight(ctrl, (0.0, 1.75, 0.0), REGION, 0.97)         # 3.5: a goal, not enough to commit (4)
+    assert not ctrl.declined and not ctrl.state.latched
+    start = ctrl.merge_start()
+    ego = (start + 0.5, 1.75, 0.0)
+    a = ctrl.act(ego, 7.0)
+    assert not ctrl.state.latched and a[0] < 0 and abs(a[1]) < 0.05     # braking, straight
+    ctrl.observe(ego, True, [Camera(CAM).project_ground(Camera(CAM).pose(*ego), REGION)[0]], 0.9)
+    ctrl.act(ego, 3.0)
+    assert ctrl.state.latched
