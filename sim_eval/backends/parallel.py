@@ -115,6 +115,22 @@ def _ordered_rows(results: Path, keys: list) -> tuple[list[dict], list[str]]:
 # closed loop
 # ---------------------------------------------------------------------------
 
+def expected_episode_length(spec) -> float:
+    """A guess (metres driven) at how long an episode runs, for scheduling only:
+    a decline drives past every landmark, an arrival stops at its target."""
+    from envs.families import parking
+
+    def x(lm):
+        if lm.s_m is not None:
+            return float(lm.s_m)
+        return parking.X0 + (lm.spot[1] + 0.5) * parking.SPOT_W if lm.spot else 0.0
+    by_id = {lm.id: lm for lm in spec.landmarks}
+    targets = [x(by_id[t.landmark]) for t in spec.targets if t.landmark in by_id]
+    if targets:
+        return min(targets) - float(spec.ego.s_m)
+    return max((x(lm) for lm in spec.landmarks), default=0.0) + 15.0 - float(spec.ego.s_m)
+
+
 def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | Backend = "local",
                  workers: int | None = None, resume: bool = False, cfg=None, quiet: bool = False,
                  address: str | None = None, retries: int = DEFAULT_RETRIES, checkpoint: str | None = None,
@@ -138,7 +154,10 @@ def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | 
     from sim_eval.report.runs import save_scenarios
     save_scenarios(out, specs, cfg)
     job = EpisodeJob(spec, cfg)
-    tasks = ((s.id, s) for s in specs if s.id not in done)
+    # longest first (the classic LPT rule): the run does not end on one long episode while the other
+    # workers idle. Rows are put back in suite order at the end, so the order never shows.
+    todo = sorted((s for s in specs if s.id not in done), key=expected_episode_length, reverse=True)
+    tasks = ((s.id, s) for s in todo)
     from tqdm import tqdm
     with _Use(backend, workers, address, retries) as be:
         be.start(job)
