@@ -1162,11 +1162,10 @@ def generate_sample(family: str | None, split: str, index: int, seed: int = 0, c
 # ---------------------------------------------------------------------------
 
 def _init_worker() -> None:
-    try:
-        import cv2
-        cv2.setNumThreads(1)
-    except Exception:  # pragma: no cover
-        pass
+    """Forked workers must not touch OpenCV: if the parent ran a parallel OpenCV
+    call, its thread pool's locks are copied half-held and any cv2 call in the
+    child (even cv2.setNumThreads) deadlocks. Generation and the PNG writer
+    (sim_eval.png) use numpy, numba and ISA-L only."""
 
 
 def _pool_context():

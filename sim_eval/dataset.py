@@ -151,13 +151,6 @@ def _cv2():
     return cv2
 
 
-def _png_params(cv2, level: int = 1) -> list[int]:
-    params = [cv2.IMWRITE_PNG_COMPRESSION, level]
-    if hasattr(cv2, "IMWRITE_PNG_FILTER"):   # no filtering: 3x faster, flat-shaded frames barely grow
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-    return params
-
-
 def encode_depth_cm(depth: np.ndarray) -> np.ndarray:
     """float32 metres (inf = sky) -> uint16 centimetres: 0 = sky, depths
     clamp to 1 cm .. 655.35 m (the far terrain near the horizon saturates)."""
@@ -196,15 +189,13 @@ def decode_depth_cm(cm: np.ndarray) -> np.ndarray:
 
 
 def _encode(cv2, kind: str, arr: np.ndarray) -> bytes:
+    """PNG bytes of one sample buffer (sim_eval.png: plain PNGs, fast deflate)."""
+    from sim_eval import png
     if kind == "image":
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(arr, cv2.COLOR_RGB2BGR), _png_params(cv2))
-    elif kind == "depth":
-        ok, buf = cv2.imencode(".png", encode_depth_cm(arr), _png_params(cv2))
-    else:  # 1-bit masks
-        ok, buf = cv2.imencode(".png", arr.view(np.uint8), _png_params(cv2) + [cv2.IMWRITE_PNG_BILEVEL, 1])
-    if not ok:
-        raise OSError(f"could not encode {kind}")
-    return buf.tobytes()
+        return png.encode_rgb(arr)
+    if kind == "depth":
+        return png.encode_gray16(encode_depth_cm(arr))
+    return png.encode_mask(arr)      # 1-bit masks
 
 
 def _files(sample_id: str) -> dict[str, str]:

@@ -231,3 +231,15 @@ def test_exported_scenarios_drive_the_same_scene_in_the_gym_env(exported):
         finally:
             env.close()
         assert obs["instruction"] == im["instruction"] and info["frame_type"] == im["type"]
+
+
+def test_two_worker_export_survives_a_parent_that_used_opencv_threads(tmp_path):
+    """A fork after a parallel OpenCV call used to deadlock the workers' first cv2 call."""
+    import subprocess
+    import sys
+    code = ("import cv2, numpy as np, sim_eval.dataset as D\n"
+            "cv2.setNumThreads(2); cv2.cvtColor(np.zeros((720, 1280, 3), np.uint8), cv2.COLOR_BGR2RGB)\n"
+            f"D.export_dataset({str(tmp_path / 'x')!r}, 'test', 8, seed=1, resolution=(160, 90), workers=2)\n")
+    res = subprocess.run([sys.executable, "-c", code], timeout=120, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-500:]
+    assert (tmp_path / "x" / "annotations.json").is_file()
