@@ -26,6 +26,7 @@ from envs.spec import CameraSpec
 ACCEL_RANGE = 5.0              # highway-env ContinuousAction: [-5, 5] m/s^2
 STEER_RANGE = math.pi / 4      # [-pi/4, pi/4]
 WHEELBASE = 5.0                # highway-env Vehicle.LENGTH used by its bicycle model
+CAR_LENGTH, CAR_WIDTH = 5.0, 2.0   # highway-env Vehicle.LENGTH / WIDTH
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,11 @@ class ControllerConfig:
     min_area_m2: float = 3.0            # plausible region areas on the ground
     max_area_m2: float = 60.0
     lookahead_m: float = 4.0
+    # clearance from the depth camera: obstacle points (0.25-2.5 m above the ground, within
+    # obstacle_range_m) of the latest frame keep the car's footprint (plus body_margin_m) clear
+    obstacle_range_m: float = 40.0
+    body_margin_m: float = 0.35
+    max_clearance_shift_m: float = 1.5
     stop_hold_s: float = 0.6
 
 
@@ -112,6 +118,29 @@ def ground_polygon(camera: Camera, pose, poly_px: np.ndarray, max_range: float) 
     return g
 
 
+def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, step: int = 6,
+                    min_height: float = 0.25, max_height: float = 2.5) -> np.ndarray:
+    """World xy of what stands 0.25-2.5 m above the ground within `max_range`,
+    from the camera's z-depth (every `step`-th pixel): vehicles, people, cones,
+    walls. World z points down (the ground is z = 0)."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2:
+        return np.zeros((0, 2))
+    H, W = d.shape
+    sy = max(1, int(round(step * H / camera.height)))
+    sx = max(1, int(round(step * W / camera.width)))
+    vv, uu = np.mgrid[sy // 2:H:sy, sx // 2:W:sx]
+    z = d[vv, uu].reshape(-1)
+    ok = np.isfinite(z) & (z > 0) & (z < max_range)
+    if not ok.any():
+        return np.zeros((0, 2))
+    # pixel coordinates in the camera's own resolution
+    uv = np.column_stack([uu.reshape(-1)[ok] * (camera.width / W), vv.reshape(-1)[ok] * (camera.height / H)])
+    pts = camera.backproject_depth(pose, uv, z[ok])
+    keep = (pts[:, 2] < -min_height) & (pts[:, 2] > -max_height)
+    return pts[keep, :2]
+
+
 def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Area centroid, principal-axis angle and area of a ground polygon."""
     x, y = g[:, 0], g[:, 1]
@@ -144,6 +173,7 @@ class ControllerState:
     arrived: bool = False
     lane_y: float = 0.0
     road_heading: float = 0.0
+    obstacles: np.ndarray | None = None  # (N, 2) world xy of obstacle points seen in the latest frame
 
 
 class GoalController:
@@ -161,14 +191,17 @@ class GoalController:
 
     # -- perception -> goal ---------------------------------------------
     def observe(self, ego: tuple[float, float, float], exists: bool, polygons: list[np.ndarray],
-                exist_prob: float | None = None) -> None:
+                exist_prob: float | None = None, depth: np.ndarray | None = None) -> None:
         """One grounding step: the policy's answer for the frame taken at `ego`.
-        `exist_prob` (default: 0.99 if `exists` else 0.01) weighs the sighting."""
+        `exist_prob` (default: 0.99 if `exists` else 0.01) weighs the sighting;
+        `depth` (the camera's z-depth, metres) lets the planner keep clear of obstacles."""
         st, cfg = self.state, self.cfg
         if st.latched:
             return
         x, y, h = ego
         pose = self.camera.pose(x, y, h)
+        if depth is not None:
+            st.obstacles = obstacle_points(self.camera, pose, depth, cfg.obstacle_range_m)
         p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
         p = min(max(float(p), 0.01), 0.99)
         log_odds = math.log(p / (1 - p))
@@ -263,6 +296,7 @@ class GoalController:
             ug += cfg.stop_ahead_m          # more room behind; still well inside a 6 m region
             if abs(vg - v0) > cfg.lane_bias_m:
                 vg -= math.copysign(cfg.lane_bias_m, vg - v0)   # keep the body clear of what borders it
+            ug, vg = self._clear_stop(ug, vg, v0, c, s)
             u, v = _s_curve(ux, v0, ug - cfg.settle_m, vg, cfg.s_curve_radius_m)
         else:
             R = cfg.turn_radius_m
@@ -286,6 +320,29 @@ class GoalController:
         keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
         stop = np.array([c * ug - s * vg, s * ug + c * vg])
         return xy[keep], stop
+
+    def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
+        """Move an along-road stop pose (road coordinates) towards the lane, then
+        back along the road, until the car's footprint (plus a margin) holds no
+        obstacle point of the latest frame; unchanged when nothing is in the way
+        or no depth was given."""
+        cfg, obs = self.cfg, self.state.obstacles
+        if obs is None or not len(obs):
+            return ug, vg
+        ou, ov = c * obs[:, 0] + s * obs[:, 1], -s * obs[:, 0] + c * obs[:, 1]
+        hl, hw = CAR_LENGTH / 2 + cfg.body_margin_m, CAR_WIDTH / 2 + cfg.body_margin_m
+
+        def blocked(u, v):
+            return bool(((np.abs(ou - u) < hl) & (np.abs(ov - v) < hw)).any())
+        if not blocked(ug, vg):
+            return ug, vg
+        toward = -math.copysign(1.0, vg - v0) if abs(vg - v0) > 1e-6 else 0.0
+        for k in range(1, int(cfg.max_clearance_shift_m / 0.1) + 1):
+            if toward and abs(vg - v0) > 0.1 * k - 1e-9 and not blocked(ug, vg + toward * 0.1 * k):
+                return ug, vg + toward * 0.1 * k
+            if not blocked(ug - 0.1 * k, vg):
+                return ug - 0.1 * k, vg
+        return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:
         """A bay across the road (deeper than any lane is wide) rather than a

@@ -146,7 +146,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
                            "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
                            "pred_polygons": row_polygons(pred.polygons)})
-            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob))
+            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
+                         depth=frame.depth)
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
             timing["control_ms"] += (time.perf_counter() - t2) * 1000

@@ -123,3 +123,28 @@ def test_an_unconfirmed_goal_keeps_the_car_in_its_lane():
     ctrl.observe(ego, True, [Camera(CAM).project_ground(Camera(CAM).pose(*ego), REGION)[0]], 0.9)
     ctrl.act(ego, 3.0)
     assert ctrl.state.latched
+
+
+def test_obstacle_points_find_a_box_and_ignore_the_ground():
+    from envs.render import Renderer
+    from policies.controller import obstacle_points
+    scene = scene_of(landmarks=[{"id": "v", "category": "van", "color": "white", "side": "right", "s_m": 20.0}])
+    frame = Renderer(CAM).render(scene, scene.ego_start)
+    cam = Camera(CAM)
+    pts = obstacle_points(cam, cam.pose(*scene.ego_start), frame.depth, 40.0)
+    assert len(pts) > 20
+    van = scene.landmarks[0]
+    near = np.hypot(pts[:, 0] - van.x, pts[:, 1] - van.y) < 4.0
+    on_road = np.abs(pts[:, 1]) < 6.3                # lanes and parking lanes (buildings stand beyond)
+    assert near.sum() > 20 and on_road.any()
+    assert near[on_road].all()                       # the only thing on the road is the van
+
+
+def test_the_stop_pose_moves_clear_of_an_obstacle():
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    ctrl.state.obstacles = np.array([[33.0, 6.0], [34.0, 6.1]])     # the nose of something beside the region
+    u, v = ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0)
+    assert u == 33.0 and v < 4.9 and 6.0 - (v + 1.0) >= ctrl.cfg.body_margin_m - 1e-9
+    ctrl.state.obstacles = np.array([[60.0, 6.0]])                  # nothing in the way: unchanged
+    assert ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0) == (33.0, 4.9)
