@@ -174,6 +174,7 @@ class ControllerState:
     lane_y: float = 0.0
     road_heading: float = 0.0
     obstacles: np.ndarray | None = None  # (N, 2) world xy of obstacle points seen in the latest frame
+    depth_view: tuple | None = None      # (pose, depth) of the latest frame: obstacles made from it on demand
 
 
 class GoalController:
@@ -200,8 +201,7 @@ class GoalController:
             return
         x, y, h = ego
         pose = self.camera.pose(x, y, h)
-        if depth is not None:
-            st.obstacles = obstacle_points(self.camera, pose, depth, cfg.obstacle_range_m)
+        st.obstacles, st.depth_view = None, ((pose, depth) if depth is not None else None)
         p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
         p = min(max(float(p), 0.01), 0.99)
         log_odds = math.log(p / (1 - p))
@@ -326,7 +326,10 @@ class GoalController:
         back along the road, until the car's footprint (plus a margin) holds no
         obstacle point of the latest frame; unchanged when nothing is in the way
         or no depth was given."""
-        cfg, obs = self.cfg, self.state.obstacles
+        cfg, st = self.cfg, self.state
+        if st.obstacles is None and st.depth_view is not None:     # only when a stop pose is planned
+            st.obstacles = obstacle_points(self.camera, *st.depth_view, cfg.obstacle_range_m)
+        obs = st.obstacles
         if obs is None or not len(obs):
             return ug, vg
         ou, ov = c * obs[:, 0] + s * obs[:, 1], -s * obs[:, 0] + c * obs[:, 1]

@@ -162,10 +162,8 @@ def _add_dataset_backend(sub) -> None:
             return previous(args)
         from sim_eval.backends import export_dataset_parallel
         from sim_eval.dataset import DatasetError
-        if args.split is None:
-            raise UserError("--split is required (train, val, test, test-paraphrase)")
-        if args.out is None:
-            raise UserError("--out DIR is required")
+        from sim_eval.cli_dataset import print_export_summary, require_export_args
+        require_export_args(args)
         try:
             summary = export_dataset_parallel(args.out, args.split, args.n, seed=args.seed, resolution=args.resolution,
                                               mix=args.mix, backend="ray", workers=args.workers,
@@ -173,13 +171,7 @@ def _add_dataset_backend(sub) -> None:
                                               address=args.ray_address)
         except DatasetError as exc:
             raise UserError(str(exc)) from None
-        if args.json:
-            print(json.dumps(summary))
-        elif not args.quiet:
-            types = ", ".join(f"{k}: {v}" for k, v in summary["types"].items())
-            print(f"wrote {summary['n']} {summary['split']} samples ({types}) to {summary['out']} "
-                  f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s)")
-        return 0
+        return print_export_summary(args, summary)
 
     d.set_defaults(fn=fn)
 

@@ -44,16 +44,27 @@ def cmd_dataset(args) -> int:
             raise UserError(str(exc)) from None
         print(json.dumps(st) if args.json else dataset.format_stats(st))
         return 0
-    if args.split is None:
-        raise UserError("--split is required (train, val, test, test-paraphrase)")
-    if args.out is None:
-        raise UserError("--out DIR is required")
+    require_export_args(args)
     try:
         summary = dataset.export_dataset(args.out, args.split, args.n, seed=args.seed, resolution=args.resolution,
                                          mix=args.mix, workers=args.workers, overwrite=args.overwrite,
                                          quiet=args.quiet or args.json)
     except dataset.DatasetError as exc:
         raise UserError(str(exc)) from None
+    return print_export_summary(args, summary)
+
+
+def require_export_args(args) -> None:
+    """--split and --out are required for an export (not for `dataset stats`)."""
+    UserError = _user_error()
+    if args.split is None:
+        raise UserError("--split is required (train, val, test, test-paraphrase)")
+    if args.out is None:
+        raise UserError("--out DIR is required")
+
+
+def print_export_summary(args, summary: dict) -> int:
+    """The export's summary as JSON (--json), one line, or nothing (--quiet); exit code 0."""
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
