@@ -6,11 +6,14 @@ An instruction names a verb, a relation and one landmark descriptor:
 or several landmarks of a scene (`matching_landmarks`), which is what makes a
 sample no-, single- or multi-target.
 
-Two phrasing sets exist. "base" is used by the train / val / test splits;
+Three phrasing sets exist. "base" is used by the train / val / test splits;
 "paraphrase" (the `test-paraphrase` split) uses other templates and other
 synonyms for verbs, relations, categories, places, sides and ordinals, none of
 which ever occurs in a base instruction, to measure generalisation beyond the
-templates. `parse_instruction` understands both: it finds the closed-vocabulary
+templates. "augment" is for training only (text augmentation of the train
+split): the base phrases plus a third set of synonyms and templates, none of
+whose words is a paraphrase-only word (tests check this), so that a model
+learns that many wordings mean one thing without ever seeing the held-out ones. `parse_instruction` understands both: it finds the closed-vocabulary
 phrases (longest first, on word boundaries) wherever they stand, so it does not
 depend on a template's word order.
 
@@ -31,7 +34,7 @@ import numpy as np
 
 from envs.vocab import CATEGORIES, COLORS, DEFAULT_PLACE, RELATIONS, SIDES, VEHICLE_CATEGORIES
 
-PHRASINGS = ("base", "paraphrase")
+PHRASINGS = ("base", "paraphrase", "augment")
 DESCRIPTOR_PLACES = ("parked", "road", "curb", "sidewalk", "bay")
 PEOPLE = ("pedestrian", "cyclist")
 MAX_ORDINAL = 3
@@ -84,6 +87,8 @@ VERBS = {
              "park the car", "pull the car over", "park up", "stop for a moment"),
     "paraphrase": ("bring the car to a halt", "come to a stop", "let me out", "set me down", "halt",
                    "bring us to a standstill", "pause", "let us off"),
+    "augment": ("park", "stop", "pull up", "pull over", "wait", "pull in", "park up", "draw up", "pull aside",
+                "stop here", "park here", "wait here", "stop off", "leave me", "park it", "drop me"),
 }
 
 RELATION_PHRASES = {
@@ -101,6 +106,16 @@ RELATION_PHRASES = {
         "right_of": ("on the right-hand side of", "just right of"),
         "next_to": ("at the side of", "adjacent to", "level with", "by the side of"),
     },
+    "augment": {
+        "behind": ("behind", "at the back of", "to the rear of", "in back of", "a little behind", "close behind",
+                   "back from"),
+        "in_front_of": ("in front of", "ahead of", "at the front of", "forward of", "a little ahead of",
+                        "up ahead of", "after", "in advance of"),
+        "left_of": ("to the left of", "left of", "at the left of", "to the left side of", "leftward of"),
+        "right_of": ("to the right of", "right of", "at the right of", "to the right side of", "rightward of"),
+        "next_to": ("next to", "beside", "close to", "alongside of", "abreast of", "even with", "parallel to",
+                    "side by side with"),
+    },
 }
 
 CATEGORY_PHRASES = {
@@ -109,11 +124,18 @@ CATEGORY_PHRASES = {
     "paraphrase": {"car": ("automobile", "sedan", "hatchback"), "truck": ("lorry",), "bus": ("coach",), "van": ("minivan",),
                    "pedestrian": ("person", "passer-by"), "cyclist": ("bike rider", "bicycle rider"),
                    "cone": ("traffic cone", "pylon")},
+    "augment": {"car": ("car", "motorcar", "passenger car", "family car"),
+                "truck": ("truck", "big rig", "freight truck", "semi truck"),
+                "bus": ("bus", "city bus", "omnibus", "transit bus"), "van": ("van", "delivery van", "panel van"),
+                "pedestrian": ("pedestrian", "walker", "someone on foot"),
+                "cyclist": ("cyclist", "bicyclist", "pedal cyclist"),
+                "cone": ("cone", "road cone", "safety cone", "marker cone")},
 }
 
 COLOR_WORDS = {  # what a colour is called
     "base": {c: (c,) for c in COLORS},
     "paraphrase": {**{c: (c,) for c in COLORS}, "silver": ("grey", "gray")},
+    "augment": {**{c: (c,) for c in COLORS}, "silver": ("silver", "silvery")},
 }
 
 # how a colour attaches to a noun: vehicles / cones vs people ("{c}" = colour word)
@@ -121,12 +143,16 @@ COLOR_PATTERNS = {
     "base": {"object": ("{c} {n}",), "person": ("{n} in {c}", "{n} wearing {c}")},
     "paraphrase": {"object": ("{c}-coloured {n}", "{n} painted {c}"),
                    "person": ("{n} dressed in {c}", "{n} with a {c} top")},
+    "augment": {"object": ("{c} {n}", "{n} that is {c}", "{n} in {c}"),
+                "person": ("{n} in {c}", "{n} in a {c} shirt", "{n} clad in {c}")},
 }
 
 SIDE_PHRASES = {
     "base": {"left": ("on the left", "on the left side"), "right": ("on the right", "on the right side")},
     "paraphrase": {"left": ("on your left", "to your left", "on the left-hand side"),
                    "right": ("on your right", "to your right", "on the right-hand side")},
+    "augment": {"left": ("on the left", "off to the left", "over on the left", "to the left"),
+                "right": ("on the right", "off to the right", "over on the right", "to the right")},
 }
 
 # place phrases; "parked" / "stationary" go before the noun, the others after it
@@ -136,12 +162,16 @@ PLACE_PHRASES = {
     "paraphrase": {"parked": ("stationary",), "road": ("in the roadway", "in the carriageway"),
                    "curb": ("at the kerb",), "sidewalk": ("on the pavement", "on the footpath"),
                    "bay": ("in a parking space",)},
+    "augment": {"parked": ("parked", "stopped"), "road": ("on the road", "in the lane", "on the street"),
+                "curb": ("on the curb", "along the curb", "at the curb"), "sidewalk": ("on the sidewalk", "on the walkway"),
+                "bay": ("in a parking bay", "in a parking spot", "in a parking stall")},
 }
 PRE_PLACES = ("parked",)
 
 ORDINAL_PHRASES = {
     "base": {1: ("first", "nearest"), 2: ("second",), 3: ("third",)},
     "paraphrase": {1: ("1st", "closest"), 2: ("2nd",), 3: ("3rd",)},
+    "augment": {1: ("first", "nearest"), 2: ("second",), 3: ("third",)},
 }
 
 # sentence templates: {verb} {rel} {lm}; {Verb}/{Rel} are capitalised
@@ -175,10 +205,25 @@ TEMPLATES = {
         "{Verb} {rel} {lm} if you would.",
         "Head for {lm} and {verb} {rel} it.",
     ),
+    "augment": (
+        "{Verb} {rel} {lm}.",
+        "Please {verb} {rel} {lm}.",
+        "{Verb} {rel} {lm}, thanks.",
+        "Now {verb} {rel} {lm}.",
+        "I need you to {verb} {rel} {lm}.",
+        "Make sure to {verb} {rel} {lm}.",
+        "Try to {verb} {rel} {lm}.",
+        "{Verb} {rel} {lm} right away.",
+        "We should {verb} {rel} {lm}.",
+        "Look for {lm}; {verb} {rel} that.",
+        "My stop is {rel} {lm}.",
+        "{Rel} {lm}: {verb} that way.",
+    ),
 }
 
 # parking family, bay relations: "Park in the spot to the left of the white car."
-BAY_FILLERS = {"base": ("in the spot", "in the space"), "paraphrase": ("in the slot", "in the gap")}
+BAY_FILLERS = {"base": ("in the spot", "in the space"), "paraphrase": ("in the slot", "in the gap"),
+               "augment": ("in the spot", "in the bay", "in the empty spot")}
 BAY_RELATIONS = ("behind", "in_front_of", "left_of", "right_of")
 
 DETERMINERS = (("the", 0.6), ("a", 0.25), ("", 0.15))

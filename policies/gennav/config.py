@@ -149,9 +149,15 @@ class TrainConfig:
     workers: int = 1
     max_minutes: float | None = None   # stop (keeping the best) after this wall time
     grad_clip: float = 5.0
+    # text augmentation: with this probability a training sample's instruction is
+    # replaced by one of `text_variants` re-wordings from the "augment" phrasing set
+    text_augment: float = 0.0
+    text_variants: int = 3
 
     def _validate(self, path: str) -> None:
         check_range(path, "epochs", self.epochs, 1, 10000)
+        check_range(path, "text_augment", self.text_augment, 0.0, 1.0)
+        check_range(path, "text_variants", self.text_variants, 1, 16)
         check_range(path, "batch_size", self.batch_size, 1, 4096)
         check_range(path, "val_every", self.val_every, 1, 1000)
 
@@ -184,7 +190,7 @@ def _default_dict() -> dict:
             "input_size": [224, 128], "dim": 96, "film": True, "head": "attn", "depth_encoder": "map",
         },
         "train": {"epochs": 30, "batch_size": 128, "lr": 1e-3, "warmup_epochs": 1.5, "decay_at": 0.75,
-                  "val_every": 3},
+                  "val_every": 3, "text_augment": 0.5},
     }
 
 

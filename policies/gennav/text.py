@@ -176,14 +176,14 @@ class TextCache:
             self._dirty = False
 
 
-def pad_tokens(items: list[tuple[np.ndarray, np.ndarray]], max_len: int | None = None):
-    """Stack cache items into (B, D) sentences, (B, L, D) tokens and a (B, L) bool mask."""
+def pad_tokens(items: list[tuple[np.ndarray, np.ndarray]], max_len: int | None = None, dtype=np.float32):
+    """Stack cache items into (B, D) sentences, (B, L, D) tokens (`dtype`) and a (B, L) bool mask."""
     sents = np.stack([s for s, _ in items]).astype(np.float32)
     L = max(len(t) for _, t in items)
     if max_len:
         L = min(L, max_len)
     D = items[0][1].shape[1]
-    toks = np.zeros((len(items), L, D), np.float32)
+    toks = np.zeros((len(items), L, D), dtype)
     mask = np.zeros((len(items), L), bool)
     for i, (_, t) in enumerate(items):
         n = min(len(t), L)

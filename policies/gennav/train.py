@@ -17,6 +17,11 @@
   the end, on 160x90 masks (the polygons clipped to the road as at inference);
   the best checkpoint is written to `out` (atomic), the last epoch's full state
   to `out` + ".last" for `resume=True`;
+- text augmentation (`text_augment` > 0): each training instruction is read
+  back (`parse_instruction`) and re-worded `text_variants` times with the
+  "augment" phrasing set (seeded per sample); each epoch a sample uses one of
+  its re-wordings with probability `text_augment`; the held-out paraphrase
+  wording is never used;
 - seeded (torch, numpy; the batch order comes from the seed and the epoch);
 - a NaN/inf loss stops training with `TrainingError`, leaving the last good
   checkpoint files untouched.
@@ -62,15 +67,36 @@ def text_stats(items: list, idx: list[int]):
 
 
 class TextTable:
+    """Padded text items; token states kept as float16 (cast per batch) so that
+    tens of thousands of augmented instructions fit in memory."""
+
     def __init__(self, items: list, max_len: int):
-        s, t, m = pad_tokens(items, max_len)
+        s, t, m = pad_tokens(items, max_len, dtype=np.float16)
         self.sent, self.tok, self.mask = torch.from_numpy(s), torch.from_numpy(t), torch.from_numpy(m)
 
     def batch(self, ids: np.ndarray) -> dict:
         ids = torch.as_tensor(ids, dtype=torch.long)
         m = self.mask[ids]
         L = int(m.sum(1).max().item()) if len(ids) else 1
-        return {"sent": self.sent[ids], "tokens": self.tok[ids, :L], "tmask": m[:, :L]}
+        return {"sent": self.sent[ids], "tokens": self.tok[ids, :L].float(), "tmask": m[:, :L]}
+
+
+def augment_texts(store: Store, n: int, variants: int, seed: int) -> list[list[str]]:
+    """`variants` re-wordings ("augment" phrasing set) of each of the first `n`
+    training instructions, seeded per sample; same meaning, same targets."""
+    from envs.instructions import parse_instruction, render_instruction
+    ann_path = store.root / "annotations.json"
+    fams = [a.get("family") for a in json.loads(ann_path.read_text())] if ann_path.exists() else [None] * n
+    out = []
+    for i in range(n):
+        try:
+            rel, desc = parse_instruction(store.instructions[i])
+        except ValueError as exc:
+            raise TrainingError(f"text augmentation: training instruction {i} ({store.instructions[i]!r}) "
+                                f"cannot be read back: {exc}") from None
+        rng = np.random.default_rng([seed, 17, i])
+        out.append([render_instruction(None, rel, desc, rng, "augment", fams[i]) for _ in range(variants)])
+    return out
 
 
 # -- frozen features ---------------------------------------------------------------
@@ -385,12 +411,23 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     tcache = TextCache(enc, cache_dir / f"text-{enc.key()}.pt")
     tr_idx, tr_items = embed_store_texts(train_store, tcache)
     va_idx, va_items = embed_store_texts(val_store, tcache)
+    n_train = min(train_store.n, limit_train or train_store.n)
+    aug_idx = None
+    stats_items, stats_idx = tr_items, list(tr_idx)
+    if tc.text_augment > 0:
+        variants = augment_texts(train_store, n_train, tc.text_variants, tc.seed)
+        uniq = sorted({t for vs in variants for t in vs})
+        log(f"text augmentation: {len(uniq)} re-worded instructions")
+        base_n = len(tr_items)
+        tr_items = tr_items + tcache.get_many(uniq)
+        pos = {t: base_n + j for j, t in enumerate(uniq)}
+        aug_idx = np.asarray([[pos[t] for t in vs] for vs in variants])
     tcache.save()
     tr_text = TextTable(tr_items, cfg.model.text.max_tokens)
     va_text = TextTable(va_items, cfg.model.text.max_tokens)
     tr_idx, va_idx = np.asarray(tr_idx), np.asarray(va_idx)
 
-    model = build_model(cfg, train_store, tr_items, list(tr_idx))
+    model = build_model(cfg, train_store, stats_items, stats_idx)
     if init_from is not None:   # fine-tune: start from a trained checkpoint of the same architecture
         from policies.gennav.checkpoint import load_checkpoint
         init, icfg, _ = load_checkpoint(init_from, expect=cfg)
@@ -405,7 +442,6 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     t_start = time.time()   # the time budget counts training, not data/feature preparation
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
-    n_train = min(train_store.n, limit_train or train_store.n)
     per_epoch = min(n_train, epoch_samples or n_train)
     spe = max(1, per_epoch // tc.batch_size)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, spe, tc))
@@ -442,13 +478,19 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
         model.train()
         rng = np.random.default_rng([tc.seed, epoch])
         perm = rng.permutation(n_train)[:per_epoch]
+        text_rng = np.random.default_rng([tc.seed, epoch, 29])
         bar = tqdm(range(spe), disable=not progress, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="batch",
                    dynamic_ncols=True, leave=False)
         run = 0.0
         for bi in bar:
             idx = perm[bi * tc.batch_size:(bi + 1) * tc.batch_size]
             b = _raw_batch(cfg, mem, idx, feats_tr, rng)
-            b.update(tr_text.batch(tr_idx[idx]))
+            tids = tr_idx[idx]
+            if aug_idx is not None:
+                use = text_rng.random(len(idx)) < tc.text_augment
+                pick = aug_idx[idx, text_rng.integers(aug_idx.shape[1], size=len(idx))]
+                tids = np.where(use, pick, tids)
+            b.update(tr_text.batch(tids))
             tgt = _targets(cfg, mem, idx)
             o = model(b)
             loss, parts = gennav_loss(o, tgt, cfg.model, tc)

@@ -159,3 +159,26 @@ def test_facts_from_placed_landmarks_and_views_agree_with_specs():
     assert (f1.category, f1.color, f1.side, f1.place) == (f2.category, f2.color, f2.side, f2.place) == (
         "cyclist", "blue", "left", "road")
     assert isinstance(f2, LandmarkFacts) and abs(f1.x - f2.x) < 1e-9
+
+
+def _words(texts) -> set[str]:
+    return {w for t in texts for w in re.findall(r"[a-z0-9']+", t.lower())}
+
+
+def test_augment_set_shares_no_word_with_the_held_out_paraphrase_set():
+    """Training-time augmentation must not leak the test-paraphrase wording:
+    no word of an augment phrase or template is a paraphrase-only word."""
+    def all_words(phrasing):
+        v = phrasing_vocabulary(phrasing)
+        frags = [re.sub(r"\{[A-Za-z]+\}", " ", t) for t in TEMPLATES[phrasing]]
+        return _words([p for ps in v.values() for p in ps] + frags)
+    function_words = {"a", "an", "the", "at", "it", "with", "to", "of", "in", "on", "for", "and", "you"}
+    held_out = all_words("paraphrase") - all_words("base") - function_words
+    assert {"before", "beyond", "lorry", "pylon", "grey", "kerb"} <= held_out   # the check has teeth
+    leaked = all_words("augment") & held_out
+    assert not leaked, sorted(leaked)
+    # and generated augment sentences contain none of them either
+    rng = np.random.default_rng(5)
+    texts = [render_instruction(None, RELATIONS[i % 5], random_descriptor(rng), rng, "augment",
+                                "parking" if i % 2 else "curbside") for i in range(1000)]
+    assert not _words(texts) & held_out

@@ -74,3 +74,21 @@ def test_cli_train_user_errors(tmp_path, capsys):
     assert "model.nope" in err and str(bad) in err and "\n" not in err
     assert main(["bench", "model", "--checkpoint", str(tmp_path / "none.pt"), "--json"]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_text_augmentation_rewords_each_instruction_and_trains(tmp_path, stores):
+    """Re-wordings keep the relation and descriptor (the targets stay right), use
+    the augment set, are seeded, and a training run with them goes through."""
+    from envs.instructions import parse_instruction
+    from policies.gennav.train import augment_texts
+    tr, va = stores
+    v1 = augment_texts(tr, tr.n, 3, seed=0)
+    assert v1 == augment_texts(tr, tr.n, 3, seed=0) and v1 != augment_texts(tr, tr.n, 3, seed=1)
+    for text, variants in zip(tr.instructions, v1):
+        assert len(variants) == 3
+        for v in variants:
+            assert parse_instruction(v) == parse_instruction(text), (text, v)
+    assert len({v for vs in v1 for v in vs} - set(tr.instructions)) > tr.n   # really re-worded
+    cfg = tiny_config(train={"epochs": 1, "text_augment": 0.5})
+    r = train(cfg, tr, va, tmp_path / "aug.pt", progress=False)
+    assert r["history"][0]["loss"] > 0 and (tmp_path / "aug.pt").exists()
