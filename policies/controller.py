@@ -69,6 +69,8 @@ class ControllerConfig:
     obstacle_range_m: float = 40.0
     body_margin_m: float = 0.35
     max_clearance_shift_m: float = 1.5
+    path_margin_m: float = 0.15         # the swept footprint along the part of the path off the lane
+    path_stop_back_m: float = 1.0       # a blocked path ends this far before the first blocked pose
     stop_hold_s: float = 0.6
 
 
@@ -319,7 +321,54 @@ class GoalController:
         xy = np.column_stack([c * u - s * v, s * u + c * v])
         keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
         stop = np.array([c * ug - s * vg, s * ug + c * vg])
-        return xy[keep], stop
+        xy = xy[keep]
+        return xy, self._clear_path(xy, stop, np.array([x, y]), lane_v, c, s)
+
+    def _clear_path(self, path: np.ndarray, stop: np.ndarray, p: np.ndarray, lane_v: float,
+                    c: float, s: float) -> np.ndarray:
+        """The stop point, moved back along the path if the car's swept footprint
+        (plus `path_margin_m`) would touch an obstacle point of the latest frame
+        where the path is off the lane towards the goal: the car never cuts into
+        what it can see (a region predicted where a car is parked ends as a stop
+        short of it)."""
+        cfg, st = self.cfg, self.state
+        if st.obstacles is None and st.depth_view is not None:
+            st.obstacles = obstacle_points(self.camera, *st.depth_view, cfg.obstacle_range_m)
+        obs = st.obstacles
+        if obs is None or not len(obs) or len(path) < 2:
+            return stop
+        i0, _ = _closest_index(path, p)
+        i1, _ = _closest_index(path, stop)
+        if i1 <= i0:
+            return stop
+        seg = path[i0:i1 + 2]
+        # resample every 0.5 m up to the stop
+        d = np.concatenate([[0.0], np.cumsum(np.hypot(*(seg[1:] - seg[:-1]).T))])
+        end = _distance_along(path, path[i0], stop)
+        ts = np.arange(0.0, min(end, d[-1]) + 1e-9, 0.5)
+        if len(ts) < 2:
+            return stop
+        pts = np.column_stack([np.interp(ts, d, seg[:, 0]), np.interp(ts, d, seg[:, 1])])
+        tang = np.gradient(pts, axis=0)
+        tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+        # off the lane towards the goal (a bay's swing to the far side is nominal: the body lags it)
+        side = math.copysign(1.0, (-s * stop[0] + c * stop[1]) - lane_v)
+        off_lane = (-s * pts[:, 0] + c * pts[:, 1] - lane_v) * side > 0.3
+        if not off_lane.any():
+            return stop
+        hl, hw = CAR_LENGTH / 2 + cfg.path_margin_m, CAR_WIDTH / 2 + cfg.path_margin_m
+        lo, hi = pts[off_lane].min(0) - 4.0, pts[off_lane].max(0) + 4.0
+        near = obs[((obs >= lo) & (obs <= hi)).all(1)]
+        if not len(near):
+            return stop
+        for k in np.nonzero(off_lane)[0]:
+            rel = near - pts[k]
+            du, dv = rel @ tang[k], rel @ np.array([-tang[k, 1], tang[k, 0]])
+            if ((np.abs(du) < hl) & (np.abs(dv) < hw)).any():
+                back = ts[k] - cfg.path_stop_back_m
+                j = int(np.searchsorted(ts, back, side="right")) - 1
+                return pts[max(j, 0)].copy()
+        return stop
 
     def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
         """Move an along-road stop pose (road coordinates) towards the lane, then

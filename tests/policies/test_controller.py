@@ -148,3 +148,21 @@ def test_the_stop_pose_moves_clear_of_an_obstacle():
     assert u == 33.0 and v < 4.9 and 6.0 - (v + 1.0) >= ctrl.cfg.body_margin_m - 1e-9
     ctrl.state.obstacles = np.array([[60.0, 6.0]])                  # nothing in the way: unchanged
     assert ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0) == (33.0, 4.9)
+
+
+def test_a_path_that_would_cut_into_an_obstacle_stops_short_of_it():
+    """A region predicted beyond a parked car whose S-curve sweeps over the car:
+    the stop moves back along the path so the footprint stays clear of it."""
+    from policies.controller import CAR_LENGTH, GoalHypothesis
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    goal = GoalHypothesis(np.array([30.0, 5.0]), 0.0, 1.0, 3, 20.0, np.array([6.0, 2.5]), (3.8, 6.2), 5.0)
+    ctrl.state.obstacles = np.zeros((0, 2))
+    path, stop = ctrl._plan((0.0, 1.75, 0.0), goal)
+    assert stop[0] > 28.0                                  # nothing seen: the stop is at the region
+    car = np.array([[x, y] for x in np.linspace(20.0, 24.5, 10) for y in np.linspace(3.9, 5.8, 5)])
+    ctrl.state.obstacles = car                              # a parked car on the S, before the region
+    path2, stop2 = ctrl._plan((0.0, 1.75, 0.0), goal)
+    assert stop2[0] < 20.0 - CAR_LENGTH / 2 + 0.5          # stops before the car's rear
+    ctrl.state.obstacles = car + np.array([0.0, 10.0])     # the same car far off the path: unchanged
+    assert np.allclose(ctrl._plan((0.0, 1.75, 0.0), goal)[1], stop)
