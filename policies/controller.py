@@ -70,7 +70,8 @@ class ControllerConfig:
     body_margin_m: float = 0.35
     max_clearance_shift_m: float = 1.5
     path_margin_m: float = 0.15         # the swept footprint along the part of the path off the lane
-    path_stop_back_m: float = 1.0       # a blocked path ends this far before the first blocked pose
+    path_stop_back_m: float = 1.0       # a blocked path ends in the lane, this far before it leaves it
+    max_path_shift_m: float = 1.5       # ... after trying to end the S up to this much nearer the lane
     stop_hold_s: float = 0.6
 
 
@@ -175,6 +176,7 @@ class ControllerState:
     arrived: bool = False
     lane_y: float = 0.0
     road_heading: float = 0.0
+    bays: bool = True
     obstacles: np.ndarray | None = None  # (N, 2) world xy of obstacle points seen in the latest frame
     depth_view: tuple | None = None      # (pose, depth) of the latest frame: obstacles made from it on demand
 
@@ -189,8 +191,10 @@ class GoalController:
         self.dt = dt
         self.state = ControllerState()
 
-    def reset(self, lane_y: float, road_heading: float = 0.0) -> None:
-        self.state = ControllerState(lane_y=lane_y, road_heading=road_heading)
+    def reset(self, lane_y: float, road_heading: float = 0.0, bays: bool = True) -> None:
+        """`bays`: the map has parking bays across the road (a parking lot); on a
+        street (False) every region is along the road, however a far region looks."""
+        self.state = ControllerState(lane_y=lane_y, road_heading=road_heading, bays=bays)
 
     # -- perception -> goal ---------------------------------------------
     def observe(self, ego: tuple[float, float, float], exists: bool, polygons: list[np.ndarray],
@@ -285,7 +289,8 @@ class GoalController:
     def _plan(self, ego, goal: GoalHypothesis) -> tuple[np.ndarray, np.ndarray]:
         """A polyline for the car's centre to the goal and the stop point on it:
         a cosine S for regions along the road; for bays across it, an S to the
-        far side of the aisle, a straight, a quarter arc and a straight in."""
+        far side of the aisle, a straight, a quarter arc and a straight in. The
+        first candidate whose swept footprint is clear of obstacles is taken."""
         cfg, st = self.cfg, self.state
         x, y, _ = ego
         rh = st.road_heading
@@ -299,7 +304,14 @@ class GoalController:
             if abs(vg - v0) > cfg.lane_bias_m:
                 vg -= math.copysign(cfg.lane_bias_m, vg - v0)   # keep the body clear of what borders it
             ug, vg = self._clear_stop(ug, vg, v0, c, s)
-            u, v = _s_curve(ux, v0, ug - cfg.settle_m, vg, cfg.s_curve_radius_m)
+            toward = -math.copysign(1.0, vg - v0)
+
+            def candidates():   # a path that cuts into something: end the S nearer the lane
+                for k in range(int(cfg.max_path_shift_m / 0.25) + 1):
+                    vk = vg + toward * 0.25 * k
+                    if k and (vk - v0) * -toward < 0.5:
+                        return
+                    yield (*_s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m), ug, vk)
         else:
             R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
@@ -307,68 +319,83 @@ class GoalController:
             if hi - lo >= cfg.across_min_depth_m:
                 vg = 0.5 * (lo + hi)     # the bay's middle: the deep end is often hidden (centroid biased)
             mouth_v = vg - side * cfg.bay_straight_m
-            v_start = mouth_v - side * R
-            # stay within reach of the lane (a far, partly seen bay looks shallower)
-            v_start = float(np.clip(v_start, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
             ug -= cfg.bay_aim_back_m      # the body lags the path in the turn: its front swings forward
             u_arc = ug - R
             th = np.linspace(0, np.pi / 2, 20)
-            u1, v1 = _s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
-            keep = u1 < u_arc - 3.05
-            u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
-            v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
-                                [vg, vg + side * 6.0]])
-        xy = np.column_stack([c * u - s * v, s * u + c * v])
-        keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
-        stop = np.array([c * ug - s * vg, s * ug + c * vg])
-        xy = xy[keep]
-        return xy, self._clear_path(xy, stop, np.array([x, y]), lane_v, c, s)
+            # swing to the far side of the aisle as far as the arc wants, within reach of the lane
+            # (a far, partly seen bay looks shallower), and less if that would touch something there
+            want = float(np.clip(mouth_v - side * R, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
 
-    def _clear_path(self, path: np.ndarray, stop: np.ndarray, p: np.ndarray, lane_v: float,
-                    c: float, s: float) -> np.ndarray:
-        """The stop point, moved back along the path if the car's swept footprint
-        (plus `path_margin_m`) would touch an obstacle point of the latest frame
-        where the path is off the lane towards the goal: the car never cuts into
-        what it can see (a region predicted where a car is parked ends as a stop
-        short of it)."""
+            def candidates():
+                for k in range(int(cfg.max_path_shift_m / 0.3) + 1):
+                    v_start = want + side * 0.3 * k
+                    if k and (v_start - (vg - side * R)) * side > 0:
+                        return                    # the arc would overshoot the bay
+                    u1, v1 = _s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
+                    keep = u1 < u_arc - 3.05
+                    u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
+                    v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
+                                        [vg, vg + side * 6.0]])
+                    yield u, v, ug, vg
+        first = None
+        for u, v, gu, gv in candidates():
+            xy, stop = self._polyline(u, v, gu, gv, c, s)
+            fallback = self._blocked_path_stop(xy, stop, np.array([x, y]), lane_v, c, s)
+            if fallback is None:
+                return xy, stop
+            first = first or (xy, fallback)   # nothing clears: the first, ending in the lane
+        return first
+
+    @staticmethod
+    def _polyline(u, v, ug: float, vg: float, c: float, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Road coordinates -> world polyline (repeated points dropped) and stop point."""
+        xy = np.column_stack([c * np.asarray(u) - s * np.asarray(v), s * np.asarray(u) + c * np.asarray(v)])
+        keep = np.concatenate([[True], np.hypot(*(xy[1:] - xy[:-1]).T) > 1e-3])
+        return xy[keep], np.array([c * ug - s * vg, s * ug + c * vg])
+
+    def _blocked_path_stop(self, path: np.ndarray, stop: np.ndarray, p: np.ndarray, lane_v: float,
+                           c: float, s: float) -> np.ndarray | None:
+        """None if the car's swept footprint (plus `path_margin_m`) along the path
+        stays clear of the latest frame's obstacle points where the path is off
+        the lane towards the goal; otherwise a stop in the lane, `path_stop_back_m`
+        before the path leaves it: the car never cuts into what it can see (a
+        region predicted where a car is parked ends as a stop short of it)."""
         cfg, st = self.cfg, self.state
         if st.obstacles is None and st.depth_view is not None:
             st.obstacles = obstacle_points(self.camera, *st.depth_view, cfg.obstacle_range_m)
         obs = st.obstacles
         if obs is None or not len(obs) or len(path) < 2:
-            return stop
+            return None
         i0, _ = _closest_index(path, p)
         i1, _ = _closest_index(path, stop)
         if i1 <= i0:
-            return stop
+            return None
         seg = path[i0:i1 + 2]
         # resample every 0.5 m up to the stop
         d = np.concatenate([[0.0], np.cumsum(np.hypot(*(seg[1:] - seg[:-1]).T))])
         end = _distance_along(path, path[i0], stop)
         ts = np.arange(0.0, min(end, d[-1]) + 1e-9, 0.5)
         if len(ts) < 2:
-            return stop
+            return None
         pts = np.column_stack([np.interp(ts, d, seg[:, 0]), np.interp(ts, d, seg[:, 1])])
         tang = np.gradient(pts, axis=0)
         tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
-        # off the lane towards the goal (a bay's swing to the far side is nominal: the body lags it)
-        side = math.copysign(1.0, (-s * stop[0] + c * stop[1]) - lane_v)
-        off_lane = (-s * pts[:, 0] + c * pts[:, 1] - lane_v) * side > 0.3
+        off_lane = np.abs(-s * pts[:, 0] + c * pts[:, 1] - lane_v) > 0.3
         if not off_lane.any():
-            return stop
-        hl, hw = CAR_LENGTH / 2 + cfg.path_margin_m, CAR_WIDTH / 2 + cfg.path_margin_m
+            return None
+        margin = np.full(len(pts), cfg.path_margin_m)
         lo, hi = pts[off_lane].min(0) - 4.0, pts[off_lane].max(0) + 4.0
         near = obs[((obs >= lo) & (obs <= hi)).all(1)]
         if not len(near):
-            return stop
+            return None
         for k in np.nonzero(off_lane)[0]:
             rel = near - pts[k]
             du, dv = rel @ tang[k], rel @ np.array([-tang[k, 1], tang[k, 0]])
-            if ((np.abs(du) < hl) & (np.abs(dv) < hw)).any():
-                back = ts[k] - cfg.path_stop_back_m
-                j = int(np.searchsorted(ts, back, side="right")) - 1
+            if ((np.abs(du) < CAR_LENGTH / 2 + margin[k]) & (np.abs(dv) < CAR_WIDTH / 2 + margin[k])).any():
+                leave = ts[int(np.argmax(off_lane))]
+                j = int(np.searchsorted(ts, leave - cfg.path_stop_back_m, side="right")) - 1
                 return pts[max(j, 0)].copy()
-        return stop
+        return None
 
     def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
         """Move an along-road stop pose (road coordinates) towards the lane, then
@@ -399,7 +426,8 @@ class GoalController:
     def is_across(self, goal: GoalHypothesis) -> bool:
         """A bay across the road (deeper than any lane is wide) rather than a
         region along it; decided on extents, which occlusion can only shrink."""
-        return bool(goal.extent[1] >= self.cfg.across_min_depth_m and goal.extent[1] > goal.extent[0])
+        return bool(self.state.bays and goal.extent[1] >= self.cfg.across_min_depth_m
+                    and goal.extent[1] > goal.extent[0])
 
     def merge_start(self) -> float | None:
         """Along-road coordinate where the path leaves the lane (None without a path)."""
@@ -526,19 +554,34 @@ def _curvature_ahead(path: np.ndarray, i: int, t: float, preview: float) -> floa
     return dpsi / max(0.5 * (seg_len[k] + seg_len[k + 1]), 1e-6)
 
 
-def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.25, k_h: float = 0.9,
-                  preview: float = 0.0) -> float:
+def _turn_ahead(path: np.ndarray, i: int, t: float, preview: float) -> float:
+    """How much the path direction turns between the closest point and `preview` metres on."""
+    if preview <= 0 or i + 1 >= len(path) - 1:
+        return 0.0
+    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
+    pos, k = (1 - t) * seg_len[i], i
+    while preview > pos and k + 1 < len(seg_len):
+        k += 1
+        pos += seg_len[k]
+    a, b = path[i + 1] - path[i], path[k + 1] - path[k]
+    return (math.atan2(b[1], b[0]) - math.atan2(a[1], a[0]) + math.pi) % (2 * math.pi) - math.pi
+
+
+def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.5,
+           preview: float = 0.0) -> float:
     """Steering that makes the car's CENTRE follow the polyline. The centre of
-    highway-env's bicycle moves along heading + beta, beta = atan(tan(delta) / 2),
-    with heading rate v sin(beta) / (L/2); so compare heading + beta with the path."""
+    highway-env's bicycle moves along heading + beta, beta = atan(tan(delta) / 2)
+    (the slip follows the steering at once), and the heading turns at
+    v sin(beta) / (L/2). So the slip is chosen to point the centre's velocity
+    along the path direction `preview` metres ahead, less a correction for the
+    lateral error: on a curve this settles at the steady-state slip by itself,
+    and at a curve's entry it turns the right way at once."""
     i, t = _closest_index(path, p)
     seg = path[i + 1] - path[i]
     psi = math.atan2(seg[1], seg[0])
     rel = p - (path[i] + seg * t)
     e = -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]
-    kappa = _curvature_ahead(path, i, t, preview)
-    beta_ff = math.asin(float(np.clip(kappa * WHEELBASE / 2, -0.44, 0.44)))
-    dh = (heading + beta_ff - psi + math.pi) % (2 * math.pi) - math.pi
-    k = kappa - k_e * e - k_h * dh
-    beta = math.asin(float(np.clip(k * WHEELBASE / 2, -0.44, 0.44)))   # |beta| <= its value at 45 deg
+    psi_ahead = psi + _turn_ahead(path, i, t, preview)
+    err = (psi_ahead - heading + math.pi) % (2 * math.pi) - math.pi
+    beta = float(np.clip(err - math.atan(k_e * e), -0.44, 0.44))    # |beta| <= its value at 45 deg
     return float(math.atan(2 * math.tan(beta)))

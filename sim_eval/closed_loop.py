@@ -103,7 +103,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                 "frames": [], **timing}
     dt = 1.0 / world.config["policy_frequency"]
     ctrl = GoalController(spec.camera, cfg.controller, dt)
-    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading)
+    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=spec.family == "parking")
     policy.reset()
     frames = []
     goal_trace = []

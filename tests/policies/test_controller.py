@@ -150,19 +150,57 @@ def test_the_stop_pose_moves_clear_of_an_obstacle():
     assert ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0) == (33.0, 4.9)
 
 
-def test_a_path_that_would_cut_into_an_obstacle_stops_short_of_it():
+def _swept_hits(path, stop, obstacles, margin):
+    """Obstacle points inside the car's footprint anywhere along the path up to the stop."""
+    from policies.controller import CAR_LENGTH, CAR_WIDTH, _distance_along
+    d = np.concatenate([[0.0], np.cumsum(np.hypot(*(path[1:] - path[:-1]).T))])
+    end = _distance_along(path, path[0], stop)
+    hits = 0
+    for t in np.arange(0.0, end + 1e-9, 0.25):
+        p = np.array([np.interp(t, d, path[:, 0]), np.interp(t, d, path[:, 1])])
+        q = np.array([np.interp(t + 0.1, d, path[:, 0]), np.interp(t + 0.1, d, path[:, 1])])
+        tang = (q - p) / max(np.linalg.norm(q - p), 1e-9)
+        rel = obstacles - p
+        du, dv = rel @ tang, rel @ np.array([-tang[1], tang[0]])
+        hits += int(((np.abs(du) < CAR_LENGTH / 2 + margin) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).sum())
+    return hits
+
+
+def test_a_path_that_would_cut_into_an_obstacle_is_changed_to_clear_it():
     """A region predicted beyond a parked car whose S-curve sweeps over the car:
-    the stop moves back along the path so the footprint stays clear of it."""
-    from policies.controller import CAR_LENGTH, GoalHypothesis
+    the S ends nearer the lane if that clears the car, otherwise the car stops
+    in its lane before the S; either way the swept footprint stays clear."""
+    from policies.controller import GoalHypothesis
     ctrl = GoalController(CAM)
     ctrl.reset(lane_y=1.75)
     goal = GoalHypothesis(np.array([30.0, 5.0]), 0.0, 1.0, 3, 20.0, np.array([6.0, 2.5]), (3.8, 6.2), 5.0)
     ctrl.state.obstacles = np.zeros((0, 2))
     path, stop = ctrl._plan((0.0, 1.75, 0.0), goal)
-    assert stop[0] > 28.0                                  # nothing seen: the stop is at the region
-    car = np.array([[x, y] for x in np.linspace(20.0, 24.5, 10) for y in np.linspace(3.9, 5.8, 5)])
-    ctrl.state.obstacles = car                              # a parked car on the S, before the region
-    path2, stop2 = ctrl._plan((0.0, 1.75, 0.0), goal)
-    assert stop2[0] < 20.0 - CAR_LENGTH / 2 + 0.5          # stops before the car's rear
-    ctrl.state.obstacles = car + np.array([0.0, 10.0])     # the same car far off the path: unchanged
+    assert stop[0] > 28.0 and stop[1] > 4.0                # nothing seen: the stop is in the region
+    margin = ctrl.cfg.path_margin_m
+    for y0, y1, expect_in_lane in ((4.6, 5.8, False), (3.2, 5.8, True)):
+        car = np.array([[x, y] for x in np.linspace(20.0, 24.5, 10) for y in np.linspace(y0, y1, 5)])
+        assert _swept_hits(path, stop, car, margin) > 0  # the unobstructed plan would cut into it
+        ctrl.state.obstacles = car
+        path2, stop2 = ctrl._plan((0.0, 1.75, 0.0), goal)
+        assert _swept_hits(path2, stop2, car, margin) == 0
+        if expect_in_lane:                                 # no S clears it: stop in the lane before it
+            assert abs(stop2[1] - 1.75) < 0.3 and stop2[0] < 20.0
+        else:                                              # a shallower S clears it
+            assert stop2[0] > 28.0 and 1.75 + 0.5 <= stop2[1] < stop[1]
+    ctrl.state.obstacles = np.array([[x, 14.0] for x in np.linspace(20.0, 24.5, 10)])   # far off the path
     assert np.allclose(ctrl._plan((0.0, 1.75, 0.0), goal)[1], stop)
+
+
+def test_the_tracker_turns_into_a_curve_at_once():
+    """At the entry of a tight S (a late goal at cruise speed) the steering has
+    the sign of the curve: an earlier law turned the other way first."""
+    from policies.controller import _s_curve, _track
+    for dv in (-6.2, -2.0, 2.0, 6.2):
+        u, v = _s_curve(52.3, 1.75, 64.6, 1.75 + dv, 9.0)
+        start = np.array([u[1], v[1]])                       # where the S begins, heading along the road
+        steer = _track(np.column_stack([u, v]), start, 0.0, preview=2.1)
+        assert np.sign(steer) == np.sign(dv), (dv, steer)
+    straight = np.array([[0.0, 0.0], [50.0, 0.0]])          # on a straight: steer back to the line
+    assert _track(straight, np.array([10.0, 0.5]), 0.0) < 0 < _track(straight, np.array([10.0, -0.5]), 0.0)
+    assert abs(_track(straight, np.array([10.0, 0.0]), 0.0)) < 1e-9
