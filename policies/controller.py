@@ -43,7 +43,7 @@ class ControllerConfig:
     bay_speed_mps: float = 2.2
     bay_aim_back_m: float = 0.4         # aim this far short (along the road) of the bay centre
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
-    preview_s: float = 0.3              # curvature feed-forward looks this far ahead
+    preview_s: float = 0.3              # the tracker aims along the path this far ahead (seconds)
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
     stop_ahead_m: float = 0.0           # stop this far past the region centre (along the road)
     lane_bias_m: float = 0.4            # aim this much short of the region centre, across the road
@@ -357,13 +357,11 @@ class GoalController:
                            c: float, s: float) -> np.ndarray | None:
         """None if the car's swept footprint (plus `path_margin_m`) along the path
         stays clear of the latest frame's obstacle points where the path is off
-        the lane towards the goal; otherwise a stop in the lane, `path_stop_back_m`
+        the lane; otherwise a stop in the lane, `path_stop_back_m`
         before the path leaves it: the car never cuts into what it can see (a
         region predicted where a car is parked ends as a stop short of it)."""
-        cfg, st = self.cfg, self.state
-        if st.obstacles is None and st.depth_view is not None:
-            st.obstacles = obstacle_points(self.camera, *st.depth_view, cfg.obstacle_range_m)
-        obs = st.obstacles
+        cfg = self.cfg
+        obs = self._obstacles()
         if obs is None or not len(obs) or len(path) < 2:
             return None
         i0, _ = _closest_index(path, p)
@@ -383,7 +381,7 @@ class GoalController:
         off_lane = np.abs(-s * pts[:, 0] + c * pts[:, 1] - lane_v) > 0.3
         if not off_lane.any():
             return None
-        margin = np.full(len(pts), cfg.path_margin_m)
+        hl, hw = CAR_LENGTH / 2 + cfg.path_margin_m, CAR_WIDTH / 2 + cfg.path_margin_m
         lo, hi = pts[off_lane].min(0) - 4.0, pts[off_lane].max(0) + 4.0
         near = obs[((obs >= lo) & (obs <= hi)).all(1)]
         if not len(near):
@@ -391,21 +389,26 @@ class GoalController:
         for k in np.nonzero(off_lane)[0]:
             rel = near - pts[k]
             du, dv = rel @ tang[k], rel @ np.array([-tang[k, 1], tang[k, 0]])
-            if ((np.abs(du) < CAR_LENGTH / 2 + margin[k]) & (np.abs(dv) < CAR_WIDTH / 2 + margin[k])).any():
+            if ((np.abs(du) < hl) & (np.abs(dv) < hw)).any():
                 leave = ts[int(np.argmax(off_lane))]
                 j = int(np.searchsorted(ts, leave - cfg.path_stop_back_m, side="right")) - 1
                 return pts[max(j, 0)].copy()
         return None
+
+    def _obstacles(self) -> np.ndarray | None:
+        """Obstacle points of the latest frame, built on first use (only frames that plan need them)."""
+        st = self.state
+        if st.obstacles is None and st.depth_view is not None:
+            st.obstacles = obstacle_points(self.camera, *st.depth_view, self.cfg.obstacle_range_m)
+        return st.obstacles
 
     def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
         """Move an along-road stop pose (road coordinates) towards the lane, then
         back along the road, until the car's footprint (plus a margin) holds no
         obstacle point of the latest frame; unchanged when nothing is in the way
         or no depth was given."""
-        cfg, st = self.cfg, self.state
-        if st.obstacles is None and st.depth_view is not None:     # only when a stop pose is planned
-            st.obstacles = obstacle_points(self.camera, *st.depth_view, cfg.obstacle_range_m)
-        obs = st.obstacles
+        cfg = self.cfg
+        obs = self._obstacles()
         if obs is None or not len(obs):
             return ug, vg
         ou, ov = c * obs[:, 0] + s * obs[:, 1], -s * obs[:, 0] + c * obs[:, 1]
@@ -537,21 +540,6 @@ def _distance_along(path: np.ndarray, p: np.ndarray, goal: np.ndarray) -> float:
     if j == i:
         return float((tg - t) * seg_len[i])
     return float((1 - t) * seg_len[i] + seg_len[i + 1:j].sum() + tg * seg_len[j])
-
-
-def _curvature_ahead(path: np.ndarray, i: int, t: float, preview: float) -> float:
-    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
-    pos = (1 - t) * seg_len[i] if i < len(seg_len) else 0.0
-    k = i
-    while preview > pos and k + 1 < len(seg_len):
-        k += 1
-        pos += seg_len[k]
-    if k + 1 >= len(path) - 1:
-        return 0.0
-    a = path[k + 1] - path[k]
-    b = path[k + 2] - path[k + 1]
-    dpsi = (math.atan2(b[1], b[0]) - math.atan2(a[1], a[0]) + math.pi) % (2 * math.pi) - math.pi
-    return dpsi / max(0.5 * (seg_len[k] + seg_len[k + 1]), 1e-6)
 
 
 def _turn_ahead(path: np.ndarray, i: int, t: float, preview: float) -> float:
