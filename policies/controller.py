@@ -66,6 +66,7 @@ class ControllerConfig:
     lookahead_m: float = 4.0
     # clearance from the depth camera: obstacle points (0.25-2.5 m above the ground, within
     # obstacle_range_m) of the latest frame keep the car's footprint (plus body_margin_m) clear
+    depth_clearance: bool = True        # False: ignore the depth buffer (tests, ablation)
     obstacle_range_m: float = 40.0
     body_margin_m: float = 0.35
     max_clearance_shift_m: float = 1.5
@@ -398,6 +399,8 @@ class GoalController:
     def _obstacles(self) -> np.ndarray | None:
         """Obstacle points of the latest frame, built on first use (only frames that plan need them)."""
         st = self.state
+        if not self.cfg.depth_clearance:
+            return None
         if st.obstacles is None and st.depth_view is not None:
             st.obstacles = obstacle_points(self.camera, *st.depth_view, self.cfg.obstacle_range_m)
         return st.obstacles

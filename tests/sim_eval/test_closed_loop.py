@@ -1,5 +1,6 @@
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ from envs.camera import Camera
 from envs.config import from_dict
 from envs.spec import ScenarioSpec
 from policies.base import Policy, Prediction, Requirements
+from policies.controller import ControllerConfig
 from policies.registry import make_policy
 from sim_eval.closed_loop import LoopConfig, run_episode
 from sim_eval.run import load_episodes, run_suite, summarize_episodes
@@ -79,17 +81,24 @@ BEHIND = [{"relation": "behind", "landmark": "a"}]
     (OffsetOracle(dy=-3.2), spec(BEHIND), "wrong_stop"),
     (make_policy("no-target"), spec(BEHIND), "missed"),
     (make_policy("no-target"), spec([], instruction="Stop behind the blue bus."), "declined"),
-    (OffsetOracle(dx=9.0), spec(BEHIND), "collision"),
+    (OffsetOracle(dx=9.0), spec(BEHIND), "collision"),     # on the parked car, depth clearance off
     (OffsetOracle(dy=3.4), spec(BEHIND), "offroad"),
     (make_policy("oracle"), spec(BEHIND, max_steps=6), "timeout"),
 ])
 def test_each_outcome_is_produced_and_classified(policy, scenario, outcome):
-    row = run_episode(scenario, policy, CFG)
+    cfg = CFG if outcome != "collision" else replace(CFG, controller=ControllerConfig(depth_clearance=False))
+    row = run_episode(scenario, policy, cfg)
     assert row["status"] == "ok", row["error"]
     assert row["outcome"] == outcome, (row["outcome"], row["final_distance_m"])
     if outcome == "success":
         assert row["final_distance_m"] < 3.0 and abs(row["final_speed_mps"]) < 0.5
         assert any(f["gt_type"] == "single-target" and f["iou"] > 0.9 for f in row["frames"])
+
+
+def test_depth_clearance_keeps_the_car_off_a_parked_car_it_is_sent_into():
+    """The collision scenario above with the controller's depth clearance on: no collision."""
+    row = run_episode(spec(BEHIND), OffsetOracle(dx=9.0), CFG)
+    assert row["status"] == "ok" and row["outcome"] != "collision" and not row["crashed"]
 
 
 class WorldRegionPolicy(Policy):
