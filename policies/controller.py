@@ -65,9 +65,10 @@ class ControllerConfig:
     max_area_m2: float = 60.0
     lookahead_m: float = 4.0
     # clearance from the depth camera: obstacle points (0.25-2.5 m above the ground, within
-    # obstacle_range_m) of the latest frame keep the car's footprint (plus body_margin_m) clear
+    # obstacle_range_m) of the last few frames keep the car's footprint (plus body_margin_m) clear
     depth_clearance: bool = True        # False: ignore the depth buffer (tests, ablation)
     obstacle_range_m: float = 40.0
+    obstacle_memory: int = 4            # frames (with a detection) whose obstacle points are kept
     body_margin_m: float = 0.35
     max_clearance_shift_m: float = 1.5
     path_margin_m: float = 0.15         # the swept footprint along the part of the path off the lane
@@ -178,8 +179,8 @@ class ControllerState:
     lane_y: float = 0.0
     road_heading: float = 0.0
     bays: bool = True
-    obstacles: np.ndarray | None = None  # (N, 2) world xy of obstacle points seen in the latest frame
-    depth_view: tuple | None = None      # (pose, depth) of the latest frame: obstacles made from it on demand
+    obstacles: np.ndarray | None = None  # (N, 2) world xy of the obstacle points remembered (None: rebuild)
+    obstacle_frames: list = field(default_factory=list)   # per recent frame with a detection: (N, 2) points
 
 
 class GoalController:
@@ -208,7 +209,11 @@ class GoalController:
             return
         x, y, h = ego
         pose = self.camera.pose(x, y, h)
-        st.obstacles, st.depth_view = None, ((pose, depth) if depth is not None else None)
+        if depth is not None and cfg.depth_clearance and (exists or st.hypotheses):
+            # what stands on the ground, kept for a few frames: what passes out of view still counts
+            st.obstacle_frames = (st.obstacle_frames + [obstacle_points(self.camera, pose, depth,
+                                                                        cfg.obstacle_range_m)])[-cfg.obstacle_memory:]
+            st.obstacles = None
         p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
         p = min(max(float(p), 0.01), 0.99)
         log_odds = math.log(p / (1 - p))
@@ -312,7 +317,9 @@ class GoalController:
                     vk = vg + toward * 0.25 * k
                     if k and (vk - v0) * -toward < 0.5:
                         return
-                    yield (*_s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m), ug, vk)
+                    u, v = _s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m, strict=True)
+                    # too close for the S at its radius: stop where the path is at the stop's u (mid-S)
+                    yield u, v, ug, float(np.interp(ug, u, v))
         else:
             R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
@@ -326,6 +333,10 @@ class GoalController:
             # swing to the far side of the aisle as far as the arc wants, within reach of the lane
             # (a far, partly seen bay looks shallower), and less if that would touch something there
             want = float(np.clip(mouth_v - side * R, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
+            # ... and no deeper than an S of radius s_curve_radius_m fits before the arc (a tighter one overshoots)
+            room = max(u_arc - 3.0 - (ux + 0.5), 0.0)
+            fits = 2.0 * (room / math.pi) ** 2 / cfg.s_curve_radius_m
+            want = float(np.clip(want, v0 - fits, v0 + fits))
 
             def candidates():
                 for k in range(int(cfg.max_path_shift_m / 0.3) + 1):
@@ -357,7 +368,7 @@ class GoalController:
     def _blocked_path_stop(self, path: np.ndarray, stop: np.ndarray, p: np.ndarray, lane_v: float,
                            c: float, s: float) -> np.ndarray | None:
         """None if the car's swept footprint (plus `path_margin_m`) along the path
-        stays clear of the latest frame's obstacle points where the path is off
+        stays clear of the remembered obstacle points where the path is off
         the lane; otherwise a stop in the lane, `path_stop_back_m`
         before the path leaves it: the car never cuts into what it can see (a
         region predicted where a car is parked ends as a stop short of it)."""
@@ -397,18 +408,18 @@ class GoalController:
         return None
 
     def _obstacles(self) -> np.ndarray | None:
-        """Obstacle points of the latest frame, built on first use (only frames that plan need them)."""
+        """The obstacle points of the last few frames (world xy; None without depth)."""
         st = self.state
         if not self.cfg.depth_clearance:
             return None
-        if st.obstacles is None and st.depth_view is not None:
-            st.obstacles = obstacle_points(self.camera, *st.depth_view, self.cfg.obstacle_range_m)
+        if st.obstacles is None and st.obstacle_frames:
+            st.obstacles = np.concatenate(st.obstacle_frames)
         return st.obstacles
 
     def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
         """Move an along-road stop pose (road coordinates) towards the lane, then
         back along the road, until the car's footprint (plus a margin) holds no
-        obstacle point of the latest frame; unchanged when nothing is in the way
+        obstacle point seen lately; unchanged when nothing is in the way
         or no depth was given."""
         cfg = self.cfg
         obs = self._obstacles()
@@ -506,18 +517,21 @@ class GoalController:
         return self.state.arrived
 
 
-def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float) -> tuple[np.ndarray, np.ndarray]:
+def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float,
+             strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Straight along v0, then a cosine S shifting to vg whose tightest radius
     is R, ending at (ug, vg) heading along the road, then a run-out. If there
-    is not enough room, the S starts right away (tighter; the tracker clips)."""
+    is not enough room, the S starts right away and is tighter, or with
+    `strict` keeps radius R and ends beyond ug."""
     dv = vg - v0
     if abs(dv) < 0.05:
         return np.array([u0, ug, ug + 8.0]), np.array([v0, vg, vg])
     length = math.pi * math.sqrt(R * abs(dv) / 2)   # max curvature dv pi^2 / (2 L^2) = 1 / R
     us = max(ug - length, u0 + 0.5)
-    length = max(ug - us, 1.0)
+    if not strict:
+        length = max(ug - us, 1.0)
     t = np.linspace(0, 1, 24)[1:]
-    u = np.concatenate([[u0, us], us + length * t, [ug + 8.0]])
+    u = np.concatenate([[u0, us], us + length * t, [max(ug, us + length) + 8.0]])
     v = np.concatenate([[v0, v0], v0 + dv * (1 - np.cos(np.pi * t)) / 2, [vg]])
     return u, v
 
