@@ -333,10 +333,6 @@ class GoalController:
             # swing to the far side of the aisle as far as the arc wants, within reach of the lane
             # (a far, partly seen bay looks shallower), and less if that would touch something there
             want = float(np.clip(mouth_v - side * R, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
-            # ... and no deeper than an S of radius s_curve_radius_m fits before the arc (a tighter one overshoots)
-            room = max(u_arc - 3.0 - (ux + 0.5), 0.0)
-            fits = 2.0 * (room / math.pi) ** 2 / cfg.s_curve_radius_m
-            want = float(np.clip(want, v0 - fits, v0 + fits))
 
             def candidates():
                 for k in range(int(cfg.max_path_shift_m / 0.3) + 1):
