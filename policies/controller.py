@@ -57,6 +57,7 @@ class ControllerConfig:
     confirm_evidence: float = 3.0       # ... a region becomes the goal
     commit_evidence: float = 4.0        # ... the car leaves its lane for it
     miss_penalty: float = 0.5
+    max_exist_prob: float = 0.99        # a sighting counts at most logit(this) (and a miss at least -logit)
     decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
     weak_hits: int = 2                  # a goal seen this often or less is weak
     vanish_latch_m: float = 12.0        # a goal this close that vanishes twice is latched, not dropped
@@ -215,7 +216,7 @@ class GoalController:
                                                                         cfg.obstacle_range_m)])[-cfg.obstacle_memory:]
             st.obstacles = None
         p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
-        p = min(max(float(p), 0.01), 0.99)
+        p = min(max(float(p), 1.0 - cfg.max_exist_prob), cfg.max_exist_prob)
         log_odds = math.log(p / (1 - p))
         meas = []
         if exists:
