@@ -57,7 +57,7 @@ class ControllerConfig:
     confirm_evidence: float = 3.0       # ... a region becomes the goal
     commit_evidence: float = 4.0        # ... the car leaves its lane for it
     miss_penalty: float = 0.5
-    max_exist_prob: float = 0.99        # a sighting counts at most logit(this) (and a miss at least -logit)
+    max_exist_prob: float = 0.97        # a sighting counts at most logit(this) = 3.5: never commits alone
     decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
     weak_hits: int = 2                  # a goal seen this often or less is weak
     vanish_latch_m: float = 12.0        # a goal this close that vanishes twice is latched, not dropped
