@@ -55,7 +55,7 @@ class ControllerConfig:
     # existence evidence per region, the sum of logit(exist_prob) over its sightings (a miss while
     # it is in view adds logit(p) too, at most miss_penalty): one sighting at p = 0.95 confirms
     confirm_evidence: float = 3.0       # ... a region becomes the goal
-    commit_evidence: float = 4.0        # ... the car leaves its lane for it
+    commit_evidence: float = 5.0        # ... the car leaves its lane for it
     miss_penalty: float = 0.5
     max_exist_prob: float = 0.97        # a sighting counts at most logit(this) = 3.5: never commits alone
     decline_frames: int = 4             # consecutive "no target" frames that drop a weak goal
