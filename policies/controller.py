@@ -147,6 +147,15 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
     return pts[keep, :2]
 
 
+def footprint_touches(points: np.ndarray, centre, direction, margin: float) -> bool:
+    """Whether any point lies inside the car's rectangle (plus `margin`) centred
+    at `centre` with its length along the unit vector `direction`."""
+    rel = np.asarray(points) - np.asarray(centre)
+    du = rel @ np.asarray(direction)
+    dv = rel @ np.array([-direction[1], direction[0]])
+    return bool(((np.abs(du) < CAR_LENGTH / 2 + margin) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).any())
+
+
 def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Area centroid, principal-axis angle and area of a ground polygon."""
     x, y = g[:, 0], g[:, 1]
@@ -390,15 +399,12 @@ class GoalController:
         off_lane = np.abs(-s * pts[:, 0] + c * pts[:, 1] - lane_v) > 0.3
         if not off_lane.any():
             return None
-        hl, hw = CAR_LENGTH / 2 + cfg.path_margin_m, CAR_WIDTH / 2 + cfg.path_margin_m
         lo, hi = pts[off_lane].min(0) - 4.0, pts[off_lane].max(0) + 4.0
         near = obs[((obs >= lo) & (obs <= hi)).all(1)]
         if not len(near):
             return None
         for k in np.nonzero(off_lane)[0]:
-            rel = near - pts[k]
-            du, dv = rel @ tang[k], rel @ np.array([-tang[k, 1], tang[k, 0]])
-            if ((np.abs(du) < hl) & (np.abs(dv) < hw)).any():
+            if footprint_touches(near, pts[k], tang[k], cfg.path_margin_m):
                 leave = ts[int(np.argmax(off_lane))]
                 j = int(np.searchsorted(ts, leave - cfg.path_stop_back_m, side="right")) - 1
                 return pts[max(j, 0)].copy()
@@ -422,11 +428,8 @@ class GoalController:
         obs = self._obstacles()
         if obs is None or not len(obs):
             return ug, vg
-        ou, ov = c * obs[:, 0] + s * obs[:, 1], -s * obs[:, 0] + c * obs[:, 1]
-        hl, hw = CAR_LENGTH / 2 + cfg.body_margin_m, CAR_WIDTH / 2 + cfg.body_margin_m
-
-        def blocked(u, v):
-            return bool(((np.abs(ou - u) < hl) & (np.abs(ov - v) < hw)).any())
+        def blocked(u, v):   # the stop pose lies along the road
+            return footprint_touches(obs, (c * u - s * v, s * u + c * v), (c, s), cfg.body_margin_m)
         if not blocked(ug, vg):
             return ug, vg
         toward = -math.copysign(1.0, vg - v0) if abs(vg - v0) > 1e-6 else 0.0

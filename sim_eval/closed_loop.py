@@ -94,7 +94,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
     try:
-        scene = family_module(spec.family).build_scene(spec)
+        family = family_module(spec.family)
+        scene = family.build_scene(spec)
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
         renderer = Renderer(spec.camera, reuse_buffers=True)
@@ -103,7 +104,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                 "frames": [], **timing}
     dt = 1.0 / world.config["policy_frequency"]
     ctrl = GoalController(spec.camera, cfg.controller, dt)
-    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=spec.family == "parking")
+    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
     policy.reset()
     frames = []
     goal_trace = []

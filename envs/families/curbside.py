@@ -20,6 +20,7 @@ from envs.spec import LandmarkSpec, ScenarioSpec
 from envs.vocab import CATEGORY_SIZE, DEFAULT_PLACE, REGION_GAP_M, REGION_LENGTH_M, VEHICLE_CATEGORIES
 
 NAME = "curbside"
+HAS_BAYS = False   # parking bays across the road: the controller plans bay entries only where True
 LANE_W = 3.5
 PARK_W = 2.8
 CURB_W = 0.25

@@ -18,6 +18,7 @@ from envs.spec import LandmarkSpec, ScenarioSpec
 from envs.vocab import CATEGORY_SIZE, REGION_LENGTH_M, VEHICLE_CATEGORIES
 
 NAME = "parking"
+HAS_BAYS = True   # parking bays across the road: the controller plans bay entries only where True
 N_SPOTS = 24
 SPOT_W = 3.0
 SPOT_D = 5.6

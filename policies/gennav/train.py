@@ -412,8 +412,8 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     tr_idx, tr_items = embed_store_texts(train_store, tcache)
     va_idx, va_items = embed_store_texts(val_store, tcache)
     n_train = min(train_store.n, limit_train or train_store.n)
+    model = build_model(cfg, train_store, tr_items, list(tr_idx))   # text statistics: the instructions as given
     aug_idx = None
-    stats_items, stats_idx = tr_items, list(tr_idx)
     if tc.text_augment > 0:
         variants = augment_texts(train_store, n_train, tc.text_variants, tc.seed)
         uniq = sorted({t for vs in variants for t in vs})
@@ -426,8 +426,6 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     tr_text = TextTable(tr_items, cfg.model.text.max_tokens)
     va_text = TextTable(va_items, cfg.model.text.max_tokens)
     tr_idx, va_idx = np.asarray(tr_idx), np.asarray(va_idx)
-
-    model = build_model(cfg, train_store, stats_items, stats_idx)
     if init_from is not None:   # fine-tune: start from a trained checkpoint of the same architecture
         from policies.gennav.checkpoint import load_checkpoint
         init, icfg, _ = load_checkpoint(init_from, expect=cfg)
