@@ -6,7 +6,10 @@ ground (camera height and pitch known) giving a ground polygon; its centroid
 and principal axis are one goal measurement. Measurements are fused over frames
 into goal hypotheses weighted by 1/range^2 (back-projection error grows with
 the square of the distance), the nearest confident hypothesis ahead is pursued,
-and it is latched once close (or once it leaves the view). The car keeps its
+and it is latched once close (or once it leaves the view). Latching, leaving
+the lane and braking for a stop in the lane all commit the car, and each needs
+the commit evidence: a goal believed less firmly is passed in the lane and
+dropped (a decline). The car keeps its
 lane until it is near, then follows a planned path into the region: an S-curve
 for regions along the road, a straight-arc-straight turn for bays across it,
 with a speed profile that stops at the goal. With no target it keeps its lane
@@ -76,6 +79,31 @@ class ControllerConfig:
     path_stop_back_m: float = 1.0       # a blocked path ends in the lane, this far before it leaves it
     max_path_shift_m: float = 1.5       # ... after trying to end the S up to this much nearer the lane
     stop_hold_s: float = 0.6
+
+    def _validate(self, path: str) -> None:
+        """Speeds, distances and counts must be positive (evidence levels and margins may be 0)."""
+        from dataclasses import fields as _fields
+
+        from envs.config import ConfigError, check_range
+        for f in _fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool):
+                continue
+            if not math.isfinite(v):
+                raise ConfigError(f"{path}.{f.name}" if path else f.name, f"{v!r} is not a finite number")
+            if f.name == "stop_ahead_m":      # signed: negative stops short of the region's centre
+                continue
+            positive = f.name.endswith(("_mps", "_mps2", "_m", "_m2", "_s", "_frames", "_memory")) and not \
+                f.name.endswith(("margin_m", "bias_m", "shift_m", "back_m"))
+            if v < 0 or (positive and v == 0):
+                raise ConfigError(f"{path}.{f.name}" if path else f.name,
+                                  f"{v:g} is out of range; allowed: {'> 0' if positive else '>= 0'}")
+        check_range(path, "max_exist_prob", self.max_exist_prob, 0.5, 0.999999)
+        check_range(path, "decay", self.decay, 1e-9, 1.0)
+        if self.commit_evidence < self.confirm_evidence:
+            raise ConfigError(f"{path}.commit_evidence" if path else "commit_evidence",
+                              f"{self.commit_evidence:g} is below confirm_evidence {self.confirm_evidence:g}; "
+                              "allowed: >= confirm_evidence")
 
 
 @dataclass
@@ -255,8 +283,9 @@ class GoalController:
             goal = st.goal
             if goal is not None:
                 dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
-                if dist < cfg.vanish_latch_m and st.no_target_streak >= 2:
-                    st.latched = True          # close and out of view / occluded: commit
+                if (dist < cfg.vanish_latch_m and st.no_target_streak >= 2
+                        and goal.evidence >= cfg.commit_evidence):
+                    st.latched = True          # close, sure, and out of view / occluded: commit
                 elif st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits:
                     st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
             return
@@ -286,13 +315,15 @@ class GoalController:
                  if hy.weight >= cfg.min_weight and hy.evidence >= cfg.confirm_evidence
                  and float((hy.xy - np.array([x, y])) @ fwd) > 1.0]
         if not ahead:
+            if st.goal is not None and float((st.goal.xy - np.array([x, y])) @ fwd) <= 1.0:
+                st.goal, st.path = None, None      # passed without committing: a decline
             return
         goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
-        if dist < cfg.latch_distance_m:
-            st.latched = True
+        if dist < cfg.latch_distance_m and goal.evidence >= cfg.commit_evidence:
+            st.latched = True      # close and sure (latching commits the car, like leaving the lane)
 
     def _in_view(self, pose, xy: np.ndarray, margin_px: float = 8.0) -> bool:
         uv, _ = self.camera.project_ground(pose, xy)
@@ -467,12 +498,19 @@ class GoalController:
         if not st.latched:
             u_ego = math.cos(st.road_heading) * x + math.sin(st.road_heading) * y
             if self.is_across(st.goal):
-                # keep refining a bay until the quarter arc begins
+                # keep refining a bay until the quarter arc begins; the swing across the aisle
+                # before it leaves the lane too, so it also waits for the commit evidence
                 ug = math.cos(st.road_heading) * st.goal.xy[0] + math.sin(st.road_heading) * st.goal.xy[1]
                 commit = ug - cfg.turn_radius_m - 3.0
+                start = self.merge_start()
+                if st.goal.evidence < cfg.commit_evidence and start is not None:
+                    commit = min(commit, start)
             else:
                 commit = self.merge_start()
-            if commit is not None and u_ego >= commit - 1.0:
+                if commit is None:   # the path stays in the lane: committing is braking for the stop
+                    commit = math.cos(st.road_heading) * st.stop_xy[0] + math.sin(st.road_heading) * st.stop_xy[1] \
+                        - cfg.latch_distance_m
+            if u_ego >= commit - 1.0:
                 if st.goal.evidence < cfg.commit_evidence:
                     # not sure enough to leave the lane: hold it, slowly, and keep looking
                     return self._lane_keep(ego, speed, cfg.approach_speed_mps)

@@ -83,6 +83,22 @@ def _policy_options(args) -> dict:
     return opts
 
 
+def _controller_config(args):
+    """`--controller KEY=VALUE` options as a ControllerConfig (unknown keys and bad values: UserError)."""
+    from envs.config import ConfigError, from_dict
+    from policies.controller import ControllerConfig
+    opts = {}
+    for kv in getattr(args, "controller", None) or []:
+        if "=" not in kv:
+            raise UserError(f"--controller {kv!r}: expected KEY=VALUE")
+        k, v = kv.split("=", 1)
+        opts[k.strip()] = _parse_value(v.strip())
+    try:
+        return from_dict(ControllerConfig, opts, "--controller")
+    except ConfigError as exc:
+        raise UserError(str(exc)) from None
+
+
 def _parse_value(v: str):
     for conv in (int, float):
         try:
@@ -225,7 +241,8 @@ def _cmd_run(args) -> int:
     parallel = _parallel(args)   # --workers N / --backend ray: checked before anything else
     path = suite_path(args.suite)
     specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
-    cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout)
+    cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
+                     controller=_controller_config(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
         from sim_eval.backends import run_parallel
         summary = run_parallel(specs, _policy_spec(args), args.out, backend=args.backend, workers=args.workers,
@@ -288,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--ground-every", type=_positive("--ground-every"), default=2,
                     help="control steps between groundings (policy at 5 Hz)")
     rn.add_argument("--policy-timeout", type=float, default=30.0, help="seconds per policy call")
+    rn.add_argument("--controller", action="append", metavar="KEY=VALUE",
+                    help="controller setting (repeatable), e.g. commit_evidence=7; see policies/controller.py")
     rn.add_argument("--json", action="store_true")
     rn.add_argument("--quiet", action="store_true")
     _add_backend_args(rn)

@@ -4,7 +4,7 @@ import pytest
 from envs.camera import Camera
 from envs.highway import WORLDS
 from envs.spec import CameraSpec
-from policies.controller import GoalController, ground_polygon, polygon_centroid_axis
+from policies.controller import ACCEL_RANGE, GoalController, ground_polygon, polygon_centroid_axis
 from tests.envs.helpers import scene_of
 
 CAM = CameraSpec(width=640, height=360)
@@ -204,3 +204,70 @@ def test_the_tracker_turns_into_a_curve_at_once():
     straight = np.array([[0.0, 0.0], [50.0, 0.0]])          # on a straight: steer back to the line
     assert _track(straight, np.array([10.0, 0.5]), 0.0) < 0 < _track(straight, np.array([10.0, -0.5]), 0.0)
     assert abs(_track(straight, np.array([10.0, 0.0]), 0.0)) < 1e-9
+
+
+def _roll(ctrl, x, speed, seconds, dt=0.2):
+    """Drive straight along the lane (y = 1.75) with the controller's acceleration, no new sightings."""
+    for _ in range(int(seconds / dt)):
+        a = ctrl.act((x, 1.75, 0.0), speed)
+        speed = max(0.0, speed + float(a[0]) * ACCEL_RANGE * dt)
+        x += speed * dt
+        if ctrl.arrived:
+            break
+    return x, speed
+
+
+def test_a_close_goal_below_the_commit_evidence_is_not_latched_and_is_dropped_once_passed():
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    _sight(ctrl, (27.0, 1.75, 0.0), REGION, 0.97)        # 6.8 m away: a goal, evidence 3.5 < 5
+    assert not ctrl.declined and not ctrl.state.latched
+    x, speed = _roll(ctrl, 27.0, 5.0, 4.0)
+    assert not ctrl.state.latched and not ctrl.arrived and speed > 1.0
+    ctrl.observe((x, 1.75, 0.0), False, [], 0.01)         # the region is behind the car now
+    assert x > 34.0 and ctrl.declined
+
+
+def test_a_goal_that_vanishes_close_is_latched_only_when_sure():
+    for p, n, latched in ((0.97, 1, False), (0.97, 2, True)):
+        ctrl = GoalController(CAM)
+        ctrl.reset(lane_y=1.75)
+        for k in range(n):
+            _sight(ctrl, (20.0 + k, 1.75, 0.0), REGION, p)   # 3.5 per sighting: 3.5 or 7.0
+        for k in range(2):                                   # looking away: out of view, no misses
+            ctrl.observe((22.0 + k, 1.75, -0.9), False, [], 0.01)
+        assert ctrl.state.latched is latched
+        assert ctrl.declined is False
+
+
+def test_a_goal_in_the_own_lane_is_not_stopped_at_without_commit_evidence():
+    lane_region = np.array([[30.0, 0.2], [36.0, 0.2], [36.0, 3.3], [30.0, 3.3]])
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    _sight(ctrl, (0.0, 1.75, 0.0), lane_region, 0.97)    # a goal the path reaches without leaving the lane
+    assert ctrl.merge_start() is None and not ctrl.declined
+    x, speed = _roll(ctrl, 0.0, 7.0, 12.0)
+    assert not ctrl.arrived and speed > 1.0 and x > 36.0
+    ctrl2 = GoalController(CAM)                          # the same goal, sure: the car stops in it
+    ctrl2.reset(lane_y=1.75)
+    for k in range(2):
+        _sight(ctrl2, (float(k), 1.75, 0.0), lane_region, 0.97)
+    x, speed = _roll(ctrl2, 1.0, 7.0, 20.0)
+    assert ctrl2.arrived and 30.0 < x < 36.0
+
+
+def test_an_unconfirmed_bay_does_not_swing_the_car_out_of_its_lane():
+    """The swing across the aisle before a bay leaves the lane: it waits for the commit evidence too."""
+    bay = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 9.6], [31.1, 9.6]])
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=0.0, bays=True)
+    _sight(ctrl, (0.0, 0.0, 0.0), bay, 0.97)             # evidence 3.5: a goal, not enough to commit (5)
+    assert not ctrl.declined and ctrl.is_across(ctrl.state.goal)
+    start = ctrl.merge_start()
+    assert start is not None and start < 31.1 - ctrl.cfg.turn_radius_m - 3.0   # the swing starts before the arc
+    ego = (start + 0.5, 0.0, 0.0)
+    a = ctrl.act(ego, 4.0)
+    assert not ctrl.state.latched and abs(a[1]) < 0.02                       # straight on in the lane
+    _sight(ctrl, ego, bay, 0.97)                                            # 7.0: sure now
+    a = ctrl.act(ego, 4.0)
+    assert abs(a[1]) > 0.02                                                 # the swing begins

@@ -71,6 +71,32 @@ def test_unknown_policy_lists_known_policies(tmp_path, capsys):
     assert len(err) == 1 and "known: oracle" in err[0] and "gennav" in err[0]
 
 
+@pytest.mark.parametrize("opt, needle", [
+    ("commit_evidenc=7", "--controller.commit_evidenc: unknown field; allowed: cruise_speed_mps"),
+    ("cruise_speed_mps=0", "--controller.cruise_speed_mps: 0 is out of range"),
+    ("commit_evidence=1", "--controller.commit_evidence: 1 is below confirm_evidence"),
+    ("commit_evidence", "--controller 'commit_evidence': expected KEY=VALUE"),
+])
+def test_run_rejects_bad_controller_settings_in_one_line(tmp_path, capsys, opt, needle):
+    out = tmp_path / "r"
+    assert main(["run", "--suite", "smoke", "--policy", "oracle", "--out", str(out), "--controller", opt]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not (out / "results.jsonl").exists()
+
+
+def test_run_controller_settings_reach_the_controller(tmp_path, capsys):
+    speeds = {}
+    for v in ("7", "4"):
+        out = tmp_path / v
+        assert main(["run", "--suite", "smoke", "--episodes", "1", "--policy", "oracle", "--out", str(out),
+                     "--json", "--no-report", "--controller", f"cruise_speed_mps={v}"]) == 0
+        row = json.loads((out / "results.jsonl").read_text().splitlines()[0])
+        speeds[v] = row["trajectory"][10][3]      # 2 s in, cruising (the episode starts at 6 m/s)
+    capsys.readouterr()
+    assert speeds["4"] < 4.5 < 6.2 < speeds["7"]
+
+
 def test_run_json_and_bad_suite(tmp_path, capsys):
     assert main(["run", "--suite", "nope", "--policy", "oracle", "--out", str(tmp_path / "r")]) == 2
     assert "unknown suite 'nope'" in capsys.readouterr().err
