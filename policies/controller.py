@@ -74,6 +74,7 @@ class ControllerConfig:
     obstacle_range_m: float = 40.0
     obstacle_memory: int = 4            # frames (with a detection) whose obstacle points are kept
     body_margin_m: float = 0.35
+    stop_overshoot_m: float = 0.5       # the car may roll this far past its stop point: kept clear too
     max_clearance_shift_m: float = 1.5
     path_margin_m: float = 0.15         # the swept footprint along the part of the path off the lane
     path_stop_back_m: float = 1.0       # a blocked path ends in the lane, this far before it leaves it
@@ -175,13 +176,15 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
     return pts[keep, :2]
 
 
-def footprint_touches(points: np.ndarray, centre, direction, margin: float) -> bool:
-    """Whether any point lies inside the car's rectangle (plus `margin`) centred
-    at `centre` with its length along the unit vector `direction`."""
+def footprint_touches(points: np.ndarray, centre, direction, margin: float, ahead: float = 0.0) -> bool:
+    """Whether any point lies inside the car's rectangle (plus `margin`, and
+    `ahead` more in front) centred at `centre` with its length along the unit
+    vector `direction`."""
     rel = np.asarray(points) - np.asarray(centre)
     du = rel @ np.asarray(direction)
     dv = rel @ np.array([-direction[1], direction[0]])
-    return bool(((np.abs(du) < CAR_LENGTH / 2 + margin) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).any())
+    half = CAR_LENGTH / 2 + margin
+    return bool(((du > -half) & (du < half + ahead) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).any())
 
 
 def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -460,7 +463,8 @@ class GoalController:
         if obs is None or not len(obs):
             return ug, vg
         def blocked(u, v):   # the stop pose lies along the road
-            return footprint_touches(obs, (c * u - s * v, s * u + c * v), (c, s), cfg.body_margin_m)
+            return footprint_touches(obs, (c * u - s * v, s * u + c * v), (c, s), cfg.body_margin_m,
+                                     cfg.stop_overshoot_m)
         if not blocked(ug, vg):
             return ug, vg
         toward = -math.copysign(1.0, vg - v0) if abs(vg - v0) > 1e-6 else 0.0

@@ -4,7 +4,8 @@ import pytest
 from envs.camera import Camera
 from envs.highway import WORLDS
 from envs.spec import CameraSpec
-from policies.controller import ACCEL_RANGE, GoalController, ground_polygon, polygon_centroid_axis
+from policies.controller import (ACCEL_RANGE, GoalController, footprint_touches, ground_polygon,
+                                 polygon_centroid_axis)
 from tests.envs.helpers import scene_of
 
 CAM = CameraSpec(width=640, height=360)
@@ -147,6 +148,20 @@ def test_the_stop_pose_moves_clear_of_an_obstacle():
     u, v = ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0)
     assert u == 33.0 and v < 4.9 and 6.0 - (v + 1.0) >= ctrl.cfg.body_margin_m - 1e-9
     ctrl.state.obstacles = np.array([[60.0, 6.0]])                  # nothing in the way: unchanged
+    assert ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0) == (33.0, 4.9)
+
+
+def test_the_stop_pose_keeps_room_ahead_for_rolling_past_it():
+    """A parked car's rear just beyond the body margin still counts: the car may roll past its stop."""
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    cfg = ctrl.cfg
+    rear = 33.0 + 2.5 + cfg.body_margin_m + 0.3                    # clear by the margin, not by the overshoot
+    ctrl.state.obstacles = np.array([[rear, 4.9], [rear, 5.5]])
+    u, v = ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0)
+    assert (u, v) != (33.0, 4.9)
+    assert not footprint_touches(ctrl.state.obstacles, (u, v), (1.0, 0.0), cfg.body_margin_m, cfg.stop_overshoot_m)
+    ctrl.state.obstacles = np.array([[33.0 - 2.5 - cfg.body_margin_m - 0.3, 4.9]])   # behind: the margin suffices
     assert ctrl._clear_stop(33.0, 4.9, 1.75, 1.0, 0.0) == (33.0, 4.9)
 
 

@@ -339,7 +339,9 @@ def test_concurrency_limit_in_predict_batch(server, tmp_path):
     preds = pol.predict_batch([obs(seed=i) for i in range(6)])
     dt = time.perf_counter() - t
     assert [p.meta["mllm_status"] for p in preds] == ["ok"] * 6
-    assert server.max_in_flight == 3 and 0.45 < dt < 1.4
+    # 3 at once (parallel, never more) and so at least two rounds of 0.25 s; no upper bound on dt, which
+    # a loaded machine stretches (max_in_flight == 3 already shows the calls overlapped)
+    assert server.max_in_flight == 3 and dt > 0.45
 
 
 # -- health check and the CLI ----------------------------------------------------------------------------------
