@@ -152,10 +152,11 @@ class Scene:
         raise KeyError(landmark_id)
 
     def is_road(self, xy) -> bool:
-        """Whether a ground point lies on a drivable patch."""
+        """Whether a ground point lies on a drivable patch (as the road mask has it:
+        painted lines on the road, e.g. between parking bays, are drivable too)."""
         p = np.asarray(xy, dtype=np.float64)
         for g in self.ground:
-            if g.road and g.kind != "marking" and _inside_convex(g.polygon, p):
+            if g.road and _inside_convex(g.polygon, p):
                 return True
         return False
 

@@ -289,8 +289,11 @@ class GoalController:
                 if (dist < cfg.vanish_latch_m and st.no_target_streak >= 2
                         and goal.evidence >= cfg.commit_evidence):
                     st.latched = True          # close, sure, and out of view / occluded: commit
-                elif st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits:
-                    st.goal, st.path, st.hypotheses = None, None, []   # a weak, unconfirmed goal
+                elif (st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits
+                      and goal.evidence < cfg.commit_evidence):
+                    # a weak goal, not sure enough to commit to (a sure one out of view, e.g. during
+                    # the swing before a bay, is kept: misses in view already lower its evidence)
+                    st.goal, st.path, st.hypotheses = None, None, []
             return
         st.no_target_streak = 0
         for hyp in st.hypotheses:      # evidence fades unless seen again: false positives die out

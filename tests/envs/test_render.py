@@ -163,3 +163,17 @@ def test_parking_goal_marker_is_not_drawn():
     colors = np.unique(f.rgb[r.mask_visible].reshape(-1, 3), axis=0)
     assert len(colors) <= 2
     assert set(np.unique(f.instance[r.mask_amodal])) <= {0, 1}
+
+
+def test_the_lines_between_parking_bays_are_drivable_and_the_verge_is_not():
+    """is_road (the closed loop's offroad test) agrees with the road mask: a car whose
+    centre crosses the painted line between two bays is not off the road."""
+    scene = scene_of("parking")
+    lines = [g for g in scene.ground if g.kind == "marking" and g.road]
+    bays = [g for g in scene.ground if g.kind == "bay"]
+    assert lines and bays
+    between = [g for g in lines if np.ptp(g.polygon[:, 0]) < 0.5 and np.ptp(g.polygon[:, 1]) > 3.0]
+    assert between, "no line between bays in the parking scene"
+    assert all(scene.is_road(g.polygon.mean(0)) for g in between)
+    verge = [g for g in scene.ground if not g.road]
+    assert verge and not any(scene.is_road(g.polygon.mean(0)) for g in verge)

@@ -286,3 +286,15 @@ def test_an_unconfirmed_bay_does_not_swing_the_car_out_of_its_lane():
     _sight(ctrl, ego, bay, 0.97)                                            # 7.0: sure now
     a = ctrl.act(ego, 4.0)
     assert abs(a[1]) > 0.02                                                 # the swing begins
+
+
+def test_a_sure_goal_out_of_view_is_kept_a_weak_one_is_dropped():
+    """Frames that cannot see a goal (the car swings away before a bay) do not decline a sure one."""
+    for n, kept in ((2, True), (1, False)):
+        ctrl = GoalController(CAM)
+        ctrl.reset(lane_y=1.75)
+        for k in range(n):
+            _sight(ctrl, (float(k), 1.75, 0.0), REGION, 0.97)    # evidence 7.0 (sure) or 3.5 (weak)
+        for k in range(ctrl.cfg.decline_frames):                 # looking away, 30 m off: no latch, no miss
+            ctrl.observe((2.0 + 0.1 * k, 1.75, -0.9), False, [], 0.01)
+        assert ctrl.declined is (not kept) and not ctrl.state.latched
