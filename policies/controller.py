@@ -19,11 +19,12 @@ ContinuousAction values in [-1, 1].
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from envs.camera import Camera
+from envs.config import ConfigError, check_range
 from envs.spec import CameraSpec
 
 ACCEL_RANGE = 5.0              # highway-env ContinuousAction: [-5, 5] m/s^2
@@ -83,10 +84,7 @@ class ControllerConfig:
 
     def _validate(self, path: str) -> None:
         """Speeds, distances and counts must be positive (evidence levels and margins may be 0)."""
-        from dataclasses import fields as _fields
-
-        from envs.config import ConfigError, check_range
-        for f in _fields(self):
+        for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool):
                 continue
