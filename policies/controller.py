@@ -285,10 +285,10 @@ class GoalController:
             if goal is not None:
                 dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
                 if (dist < cfg.vanish_latch_m and st.no_target_streak >= 2
-                        and goal.evidence >= cfg.commit_evidence):
+                        and self._sure(goal)):
                     st.latched = True          # close, sure, and out of view / occluded: commit
                 elif (st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits
-                      and goal.evidence < cfg.commit_evidence):
+                      and not self._sure(goal)):
                     # a weak goal, not sure enough to commit to (a sure one out of view, e.g. during
                     # the swing before a bay, is kept: misses in view already lower its evidence)
                     st.goal, st.path, st.hypotheses = None, None, []
@@ -326,8 +326,17 @@ class GoalController:
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
-        if dist < cfg.latch_distance_m and goal.evidence >= cfg.commit_evidence:
+        if dist < cfg.latch_distance_m and self._sure(goal):
             st.latched = True      # close and sure (latching commits the car, like leaving the lane)
+
+    def _sure(self, goal: GoalHypothesis) -> bool:
+        """Sure enough to commit the car (leave the lane, latch, brake for a stop): commit_evidence."""
+        return goal.evidence >= self.cfg.commit_evidence
+
+    def _along(self, xy) -> float:
+        """A world point's coordinate along the road."""
+        rh = self.state.road_heading
+        return math.cos(rh) * float(xy[0]) + math.sin(rh) * float(xy[1])
 
     def _in_view(self, pose, xy: np.ndarray, margin_px: float = 8.0) -> bool:
         uv, _ = self.camera.project_ground(pose, xy)
@@ -501,22 +510,20 @@ class GoalController:
         if st.goal is None or st.path is None:
             return self._lane_keep(ego, speed, cfg.cruise_speed_mps)
         if not st.latched:
-            u_ego = math.cos(st.road_heading) * x + math.sin(st.road_heading) * y
+            u_ego = self._along((x, y))
             if self.is_across(st.goal):
                 # keep refining a bay until the quarter arc begins; the swing across the aisle
                 # before it leaves the lane too, so it also waits for the commit evidence
-                ug = math.cos(st.road_heading) * st.goal.xy[0] + math.sin(st.road_heading) * st.goal.xy[1]
-                commit = ug - cfg.turn_radius_m - 3.0
+                commit = self._along(st.goal.xy) - cfg.turn_radius_m - 3.0
                 start = self.merge_start()
-                if st.goal.evidence < cfg.commit_evidence and start is not None:
+                if not self._sure(st.goal) and start is not None:
                     commit = min(commit, start)
             else:
                 commit = self.merge_start()
                 if commit is None:   # the path stays in the lane: committing is braking for the stop
-                    commit = math.cos(st.road_heading) * st.stop_xy[0] + math.sin(st.road_heading) * st.stop_xy[1] \
-                        - cfg.latch_distance_m
+                    commit = self._along(st.stop_xy) - cfg.latch_distance_m
             if u_ego >= commit - 1.0:
-                if st.goal.evidence < cfg.commit_evidence:
+                if not self._sure(st.goal):
                     # not sure enough to leave the lane: hold it, slowly, and keep looking
                     return self._lane_keep(ego, speed, cfg.approach_speed_mps)
                 st.latched = True            # committed: the path leaves the lane / turns in now

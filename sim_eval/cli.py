@@ -71,13 +71,19 @@ def _policy(args):
     return make_policy(args.policy, checkpoint=args.checkpoint, **_policy_options(args))
 
 
-def _policy_options(args) -> dict:
+def _key_values(items, flag: str) -> dict:
+    """Repeated `FLAG KEY=VALUE` arguments as a dict (values parsed as int, float, bool or text)."""
     opts = {}
-    for kv in getattr(args, "policy_opt", None) or []:
+    for kv in items or []:
         if "=" not in kv:
-            raise UserError(f"--policy-opt {kv!r}: expected KEY=VALUE")
+            raise UserError(f"{flag} {kv!r}: expected KEY=VALUE")
         k, v = kv.split("=", 1)
         opts[k] = _parse_value(v)
+    return opts
+
+
+def _policy_options(args) -> dict:
+    opts = _key_values(getattr(args, "policy_opt", None), "--policy-opt")
     if getattr(args, "mllm_format", None):   # --mllm-format is the mllm policy's `format` option
         opts["format"] = args.mllm_format
     return opts
@@ -87,14 +93,9 @@ def _controller_config(args):
     """`--controller KEY=VALUE` options as a ControllerConfig (unknown keys and bad values: UserError)."""
     from envs.config import ConfigError, from_dict
     from policies.controller import ControllerConfig
-    opts = {}
-    for kv in getattr(args, "controller", None) or []:
-        if "=" not in kv:
-            raise UserError(f"--controller {kv!r}: expected KEY=VALUE")
-        k, v = kv.split("=", 1)
-        opts[k.strip()] = _parse_value(v.strip())
     try:
-        return from_dict(ControllerConfig, opts, "--controller")
+        return from_dict(ControllerConfig, _key_values(getattr(args, "controller", None), "--controller"),
+                         "--controller")
     except ConfigError as exc:
         raise UserError(str(exc)) from None
 
