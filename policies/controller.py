@@ -49,6 +49,7 @@ class ControllerConfig:
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
     preview_s: float = 0.3              # the tracker aims along the path this far ahead (seconds)
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
+    min_swing_radius_m: float = 3.0     # a bay whose swing would be tighter (sure too late) is passed
     stop_ahead_m: float = 0.0           # stop this far past the region centre (along the road)
     lane_bias_m: float = 0.4            # aim this much short of the region centre, across the road
     settle_m: float = 3.0               # a lateral S ends this far before the stop point
@@ -117,7 +118,8 @@ class GoalHypothesis:
     evidence: float = 0.0     # summed existence log-odds (see ControllerConfig.confirm_evidence)
 
     def update(self, xy: np.ndarray, angle: float, w: float, rng: float, extent: np.ndarray,
-               span: tuple[float, float]) -> None:
+               span: tuple[float, float], count: bool = True) -> None:
+        """Fuse one measurement; `count`: it is this frame's first sighting of the region (a hit)."""
         tot = self.weight + w
         self.xy = (self.weight * self.xy + w * xy) / tot
         self.extent = np.maximum(self.extent, extent)   # occlusion only ever hides part of a region
@@ -126,7 +128,7 @@ class GoalHypothesis:
         a = self.weight * np.exp(2j * self.axis_angle) + w * np.exp(2j * angle)
         self.axis_angle = float(np.angle(a) / 2)
         self.weight = tot
-        self.hits += 1
+        self.hits += int(count)
         self.last_range = rng
 
 
@@ -220,6 +222,8 @@ class ControllerState:
     bays: bool = True
     obstacles: np.ndarray | None = None  # (N, 2) world xy of the obstacle points remembered (None: rebuild)
     obstacle_frames: list = field(default_factory=list)   # per recent frame with a detection: (N, 2) points
+    swing_radius: float = math.inf       # tightest radius of the planned swing before a bay
+    swinging: bool = False               # ... which has begun (re-plans on the way are not judged)
 
 
 class GoalController:
@@ -285,7 +289,7 @@ class GoalController:
             if goal is not None:
                 dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
                 if (dist < cfg.vanish_latch_m and st.no_target_streak >= 2
-                        and self._sure(goal)):
+                        and self._can_commit(goal)):
                     st.latched = True          # close, sure, and out of view / occluded: commit
                 elif (st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits
                       and not self._sure(goal)):
@@ -296,19 +300,23 @@ class GoalController:
         st.no_target_streak = 0
         for hyp in st.hypotheses:      # evidence fades unless seen again: false positives die out
             hyp.weight *= cfg.decay
+        seen: list[GoalHypothesis] = []    # one frame is one sighting, however many polygons it has
         for c, ang, w, rng, ext, span in meas:
             best = None
             for hyp in st.hypotheses:
                 d = float(np.hypot(*(hyp.xy - c)))
                 if d < cfg.fuse_radius_m and (best is None or d < best[0]):
                     best = (d, hyp)
+            first = best is None or not any(best[1] is h for h in seen)
             if best is None:
                 hyp = GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext, span)
                 st.hypotheses.append(hyp)
             else:
                 hyp = best[1]
-                hyp.update(np.asarray(c, float), ang, w, rng, ext, span)
-            hyp.evidence += log_odds
+                hyp.update(np.asarray(c, float), ang, w, rng, ext, span, count=first)
+            if first:
+                hyp.evidence += log_odds
+                seen.append(hyp)
         self._choose_goal(ego)
 
     def _choose_goal(self, ego) -> None:
@@ -323,15 +331,24 @@ class GoalController:
                 st.goal, st.path = None, None      # passed without committing: a decline
             return
         goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
+        if goal is not st.goal:
+            st.swinging = False
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
-        if dist < cfg.latch_distance_m and self._sure(goal):
+        if dist < cfg.latch_distance_m and self._can_commit(goal):
             st.latched = True      # close and sure (latching commits the car, like leaving the lane)
 
     def _sure(self, goal: GoalHypothesis) -> bool:
         """Sure enough to commit the car (leave the lane, latch, brake for a stop): commit_evidence."""
         return goal.evidence >= self.cfg.commit_evidence
+
+    def _can_commit(self, goal: GoalHypothesis) -> bool:
+        """Sure, and (for a bay) the planned swing before it is one the car can follow: a bay
+        that became sure too late is passed rather than entered on a swing it would cut."""
+        st = self.state
+        return self._sure(goal) and (not self.is_across(goal) or st.swinging
+                                     or st.swing_radius >= self.cfg.min_swing_radius_m)
 
     def _along(self, xy) -> float:
         """A world point's coordinate along the road."""
@@ -373,7 +390,7 @@ class GoalController:
                         return
                     u, v = _s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m, strict=True)
                     # too close for the S at its radius: stop where the path is at the stop's u (mid-S)
-                    yield u, v, ug, float(np.interp(ug, u, v))
+                    yield u, v, ug, float(np.interp(ug, u, v)), math.inf
         else:
             R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
@@ -398,14 +415,16 @@ class GoalController:
                     u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
                     v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
                                         [vg, vg + side * 6.0]])
-                    yield u, v, ug, vg
+                    yield u, v, ug, vg, _s_radius(u_arc - 3.0 - u1[1], v_start - v0)
         first = None
-        for u, v, gu, gv in candidates():
+        for u, v, gu, gv, radius in candidates():
             xy, stop = self._polyline(u, v, gu, gv, c, s)
             fallback = self._blocked_path_stop(xy, stop, np.array([x, y]), lane_v, c, s)
             if fallback is None:
+                st.swing_radius = radius
                 return xy, stop
-            first = first or (xy, fallback)   # nothing clears: the first, ending in the lane
+            if first is None:   # nothing clears: the first, ending in the lane
+                first, st.swing_radius = (xy, fallback), radius
         return first
 
     @staticmethod
@@ -516,15 +535,19 @@ class GoalController:
                 # before it leaves the lane too, so it also waits for the commit evidence
                 commit = self._along(st.goal.xy) - cfg.turn_radius_m - 3.0
                 start = self.merge_start()
-                if not self._sure(st.goal) and start is not None:
+                if not self._can_commit(st.goal) and start is not None:
                     commit = min(commit, start)
+                elif start is not None and u_ego >= start - 1.0:
+                    st.swinging = True       # the swing has begun on a path the car can follow
             else:
                 commit = self.merge_start()
                 if commit is None:   # the path stays in the lane: committing is braking for the stop
                     commit = self._along(st.stop_xy) - cfg.latch_distance_m
             if u_ego >= commit - 1.0:
-                if not self._sure(st.goal):
-                    # not sure enough to leave the lane: hold it, slowly, and keep looking
+                if not self._can_commit(st.goal):
+                    # not sure enough to leave the lane, or sure too late to swing before the bay
+                    # at a radius the car can follow (it would cut into what borders the aisle):
+                    # hold the lane, slowly, and keep looking (a goal passed is dropped)
                     return self._lane_keep(ego, speed, cfg.approach_speed_mps)
                 st.latched = True            # committed: the path leaves the lane / turns in now
         path = st.path
@@ -565,6 +588,13 @@ class GoalController:
     @property
     def arrived(self) -> bool:
         return self.state.arrived
+
+
+def _s_radius(length: float, dv: float) -> float:
+    """Tightest radius of a cosine S shifting `dv` across over `length` along the road."""
+    if abs(dv) < 0.05:
+        return math.inf
+    return float(2.0 * max(length, 1e-3) ** 2 / (math.pi ** 2 * abs(dv)))
 
 
 def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float,

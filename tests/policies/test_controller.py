@@ -298,3 +298,44 @@ def test_a_sure_goal_out_of_view_is_kept_a_weak_one_is_dropped():
         for k in range(ctrl.cfg.decline_frames):                 # looking away, 30 m off: no latch, no miss
             ctrl.observe((2.0 + 0.1 * k, 1.75, -0.9), False, [], 0.01)
         assert ctrl.declined is (not kept) and not ctrl.state.latched
+
+
+def test_one_frame_is_one_sighting_however_many_polygons_it_has():
+    """Two polygons of one frame on one region (a region split in two) add its evidence once."""
+    cam = Camera(CAM)
+    ego = (0.0, 1.75, 0.0)
+    halves = [REGION[:, :] * 1.0, REGION.copy()]
+    halves[0][[1, 2], 0] = 33.0        # 30-33 m
+    halves[1][[0, 3], 0] = 33.0        # 33-36 m
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    ctrl.observe(ego, True, [cam.project_ground(cam.pose(*ego), h)[0] for h in halves], 0.97)
+    assert len(ctrl.state.hypotheses) == 1
+    hyp = ctrl.state.hypotheses[0]
+    assert hyp.evidence == pytest.approx(np.log(0.97 / 0.03)) and hyp.hits == 1
+    assert not ctrl._sure(hyp)                          # one frame never commits the car
+
+
+def test_a_bay_sure_too_late_for_the_swing_is_passed_not_entered():
+    """Sure only where the swing across the aisle would be tighter than the car can follow: the car
+    keeps its lane and passes the bay (a decline); sure early, it swings as usual."""
+    bay = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 9.6], [31.1, 9.6]])
+    for x0, enters in ((18.0, False), (0.0, True)):
+        ctrl = GoalController(CAM)
+        ctrl.reset(lane_y=0.0, bays=True)
+        for k in range(2):
+            _sight(ctrl, (x0 + k, 0.0, 0.0), bay, 0.97)     # evidence 7.0: sure
+        assert ctrl.is_across(ctrl.state.goal) and ctrl._sure(ctrl.state.goal)
+        ego = (max(x0 + 1.0, ctrl.merge_start() + 0.5), 0.0, 0.0)
+        a = ctrl.act(ego, 3.0)
+        assert bool(abs(a[1]) > 0.02) is enters                # the swing begins, or straight on
+        assert not ctrl.state.latched
+        assert bool(ctrl.state.swing_radius >= ctrl.cfg.min_swing_radius_m) is enters
+        if not enters:
+            x = ego[0]
+            for _ in range(40):                            # rolls on in the lane, past the bay
+                a = ctrl.act((x, 0.0, 0.0), 3.0)
+                assert abs(a[1]) < 0.02
+                x += 0.6
+            ctrl.observe((x, 0.0, 0.0), False, [], 0.01)
+            assert x > 34.0 and ctrl.declined and not ctrl.arrived
