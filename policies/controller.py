@@ -49,7 +49,7 @@ class ControllerConfig:
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
     preview_s: float = 0.3              # the tracker aims along the path this far ahead (seconds)
     s_curve_radius_m: float = 9.0       # tightest radius of a lateral S
-    min_swing_radius_m: float = 3.0     # a bay whose swing would be tighter (sure too late) is passed
+    min_swing_radius_m: float = 2.0     # a bay whose swing would be tighter (sure too late) is passed
     stop_ahead_m: float = 0.0           # stop this far past the region centre (along the road)
     lane_bias_m: float = 0.4            # aim this much short of the region centre, across the road
     settle_m: float = 3.0               # a lateral S ends this far before the stop point
@@ -77,7 +77,9 @@ class ControllerConfig:
     obstacle_memory: int = 4            # frames (with a detection) whose obstacle points are kept
     body_margin_m: float = 0.35
     stop_overshoot_m: float = 0.5       # the car may roll this far past its stop point: kept clear too
-    max_clearance_shift_m: float = 1.5
+    max_clearance_shift_m: float = 1.5  # ... moving it towards the lane or back along the road
+    max_clearance_back_m: float = 3.0   # ... back along the road, where that keeps it inside the region
+    inside_margin_m: float = 0.3        # "inside": the car's centre this far within the region's edge
     path_margin_m: float = 0.15         # the swept footprint along the part of the path off the lane
     path_stop_back_m: float = 1.0       # a blocked path ends in the lane, this far before it leaves it
     max_path_shift_m: float = 1.5       # ... after trying to end the S up to this much nearer the lane
@@ -380,7 +382,7 @@ class GoalController:
             ug += cfg.stop_ahead_m          # more room behind; still well inside a 6 m region
             if abs(vg - v0) > cfg.lane_bias_m:
                 vg -= math.copysign(cfg.lane_bias_m, vg - v0)   # keep the body clear of what borders it
-            ug, vg = self._clear_stop(ug, vg, v0, c, s)
+            ug, vg = self._clear_stop(ug, vg, v0, c, s, goal.across_span)
             toward = -math.copysign(1.0, vg - v0)
 
             def candidates():   # a path that cuts into something: end the S nearer the lane
@@ -482,11 +484,15 @@ class GoalController:
             st.obstacles = np.concatenate(st.obstacle_frames)
         return st.obstacles
 
-    def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float) -> tuple[float, float]:
-        """Move an along-road stop pose (road coordinates) towards the lane, then
-        back along the road, until the car's footprint (plus a margin) holds no
-        obstacle point seen lately; unchanged when nothing is in the way
-        or no depth was given."""
+    def _clear_stop(self, ug: float, vg: float, v0: float, c: float, s: float,
+                    span: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float]:
+        """Move an along-road stop pose (road coordinates) towards the lane or
+        back along the road, whichever clears first, until the car's footprint
+        (plus a margin) holds no obstacle point seen lately. Moves towards the
+        lane that would take the car's centre out of the region's across-road
+        `span` come last: a stop backed up inside the region (up to
+        `max_clearance_back_m`) is preferred. Unchanged when nothing is in the
+        way or no depth was given."""
         cfg = self.cfg
         obs = self._obstacles()
         if obs is None or not len(obs):
@@ -497,11 +503,23 @@ class GoalController:
         if not blocked(ug, vg):
             return ug, vg
         toward = -math.copysign(1.0, vg - v0) if abs(vg - v0) > 1e-6 else 0.0
-        for k in range(1, int(cfg.max_clearance_shift_m / 0.1) + 1):
-            if toward and abs(vg - v0) > 0.1 * k - 1e-9 and not blocked(ug, vg + toward * 0.1 * k):
-                return ug, vg + toward * 0.1 * k
-            if not blocked(ug - 0.1 * k, vg):
-                return ug - 0.1 * k, vg
+        lo, hi = span[0] + cfg.inside_margin_m, span[1] - cfg.inside_margin_m
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            lo, hi = -math.inf, math.inf       # span not seen (only measured within 35 m): no limit
+
+        def sideways(k: int, inside: bool) -> float | None:
+            v = vg + toward * 0.1 * k
+            if (toward and abs(vg - v0) > 0.1 * k - 1e-9 and 0.1 * k <= cfg.max_clearance_shift_m + 1e-9
+                    and (not inside or lo <= v <= hi)):
+                return v
+            return None
+        for inside, back_m in ((True, cfg.max_clearance_back_m), (False, cfg.max_clearance_shift_m)):
+            for k in range(1, int(round(max(back_m, cfg.max_clearance_shift_m) / 0.1)) + 1):
+                v = sideways(k, inside)
+                if v is not None and not blocked(ug, v):
+                    return ug, v
+                if 0.1 * k <= back_m + 1e-9 and not blocked(ug - 0.1 * k, vg):
+                    return ug - 0.1 * k, vg
         return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:

@@ -339,3 +339,18 @@ def test_a_bay_sure_too_late_for_the_swing_is_passed_not_entered():
                 x += 0.6
             ctrl.observe((x, 0.0, 0.0), False, [], 0.01)
             assert x > 34.0 and ctrl.declined and not ctrl.arrived
+
+
+def test_the_stop_pose_backs_up_inside_the_region_before_leaving_it_sideways():
+    """Something at the region's front end: moving 1.5 m towards the lane would clear it but take the
+    car's centre out of the region (3.5-6.3 m across), so the stop backs up inside the region instead."""
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=1.75)
+    cfg = ctrl.cfg
+    ctrl.state.obstacles = np.array([[35.35, 4.4], [35.6, 5.0]])      # a pedestrian at the front end
+    u, v = ctrl._clear_stop(34.0, 4.5, 1.75, 1.0, 0.0, (3.5, 6.3))
+    assert v == 4.5 and 34.0 - cfg.max_clearance_back_m <= u < 34.0
+    assert not footprint_touches(ctrl.state.obstacles, (u, v), (1.0, 0.0), cfg.body_margin_m, cfg.stop_overshoot_m)
+    u2, v2 = ctrl._clear_stop(34.0, 4.5, 1.75, 1.0, 0.0)               # region span unknown: sideways
+    assert u2 == 34.0 and v2 < 3.5
+
