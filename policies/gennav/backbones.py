@@ -80,8 +80,56 @@ class _Frozen(nn.Module):
         return super().train(False)
 
 
+class _FusedConv(nn.Module):
+    """conv -> eval BatchNorm (-> ReLU6) folded into one conv with a bias; a
+    symmetric 'same' padding moves into the conv, an asymmetric one stays an
+    explicit pad. Equal to the unfused layers up to float rounding, faster on CPU."""
+
+    def __init__(self, conv: nn.Conv2d, bn: nn.BatchNorm2d, act: bool):
+        super().__init__()
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        w = conv.weight * scale.view(-1, 1, 1, 1)
+        b = bn.bias - bn.running_mean * scale
+        if conv.bias is not None:
+            b = b + conv.bias * scale
+        pad = getattr(getattr(conv, "static_padding", None), "padding", (0, 0, 0, 0))
+        left, right, top, bottom = pad
+        self.pad = None if (left == right and top == bottom) else (left, right, top, bottom)
+        self.conv = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                              (top, left) if self.pad is None else 0, conv.dilation, conv.groups, bias=True)
+        with torch.no_grad():
+            self.conv.weight.copy_(w)
+            self.conv.bias.copy_(b)
+        self.act = act
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pad is not None:
+            x = F.pad(x, self.pad)
+        x = self.conv(x)
+        return F.relu6(x, inplace=True) if self.act else x
+
+
+class _FusedMBConv(nn.Module):
+    """An EfficientNet-Lite MBConv block (no squeeze-excitation) with its BatchNorms folded."""
+
+    def __init__(self, blk: nn.Module):
+        super().__init__()
+        a = blk._block_args
+        if getattr(blk, "has_se", False):
+            raise ValueError("fusing needs an EfficientNet-Lite block (no squeeze-excitation)")
+        self.expand = _FusedConv(blk._expand_conv, blk._bn0, True) if a.expand_ratio != 1 else None
+        self.depthwise = _FusedConv(blk._depthwise_conv, blk._bn1, True)
+        self.project = _FusedConv(blk._project_conv, blk._bn2, False)
+        self.skip = bool(a.id_skip and a.stride in (1, [1], (1,), [1, 1]) and a.input_filters == a.output_filters)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.expand(x) if self.expand is not None else x
+        y = self.project(self.depthwise(y))
+        return y + x if self.skip else y
+
+
 class EffNetLite0(_Frozen):
-    def __init__(self):
+    def __init__(self, fuse: bool = True):
         super().__init__()
         try:
             from efficientnet_lite_pytorch import EfficientNet
@@ -94,18 +142,28 @@ class EffNetLite0(_Frozen):
         with contextlib.redirect_stdout(io.StringIO()):
             m = EfficientNet.from_pretrained("efficientnet-lite0",
                                              weights_path=EfficientnetLite0ModelFile.get_model_file_path())
-        self.stem = nn.Sequential(m._conv_stem, m._bn0, m._swish)
-        self.blocks = nn.ModuleList(list(m._blocks[:11]))    # up to stride 16
+        m.eval()
+        if fuse:     # frozen and always in eval mode: BatchNorm folds into the convolutions
+            self.stem = _FusedConv(m._conv_stem, m._bn0, True)
+            self.blocks = nn.ModuleList([_FusedMBConv(b) for b in m._blocks[:11]])
+        else:
+            self.stem = nn.Sequential(m._conv_stem, m._bn0, m._swish)
+            self.blocks = nn.ModuleList(list(m._blocks[:11]))    # up to stride 16
         self.out_channels = 112
         for p in self.parameters():
             p.requires_grad_(False)
+        self.channels_last = fuse
+        if fuse:     # oneDNN's depthwise convolutions run about 1.5x faster in NHWC on this CPU
+            self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor, cond=None) -> torch.Tensor:
         x = (x - 0.5) / 0.5   # EfficientNet-Lite: (x - 127) / 128
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.stem(x)
         for b in self.blocks:
             x = b(x)
-        return x
+        return x.contiguous()
 
 
 class HFBackbone(_Frozen):

@@ -117,3 +117,21 @@ def test_policy_handles_odd_inputs():
     assert len(preds) == 2 and preds[0].exist_prob == pytest.approx(preds[1].exist_prob, abs=1e-6)
     with pytest.raises(ValueError, match="depth"):
         pol.predict(Observation("x", s["rgb"], CameraSpec(width=200, height=90), None, s["road"]))
+
+
+def test_the_fused_effnet_backbone_equals_the_package_layers():
+    """BatchNorm folded into the convolutions, 'same' padding moved into them, NHWC: the same
+    features as the package's own layers (float rounding aside), at both input sizes GENNAV uses."""
+    pytest.importorskip("efficientnet_lite_pytorch")
+    import torch
+    from policies.gennav.backbones import EffNetLite0
+    fused, plain = EffNetLite0(), EffNetLite0(fuse=False)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    torch.manual_seed(0)
+    with torch.inference_mode():
+        for hw in ((128, 224), (96, 160)):
+            x = torch.rand(2, 3, *hw)
+            a, b = fused(x), plain(x)
+            assert a.shape == b.shape == (2, 112, hw[0] // 16, hw[1] // 16)
+            assert a.is_contiguous()
+            assert float((a - b).abs().max()) < 1e-3 * float(b.abs().max())
