@@ -9,8 +9,11 @@ the square of the distance), the nearest confident hypothesis ahead is pursued,
 and it is latched once close (or once it leaves the view). Latching, leaving
 the lane and braking for a stop in the lane all commit the car, and each needs
 the commit evidence: a goal believed less firmly is passed in the lane and
-dropped (a decline). The car keeps its
-lane until it is near, then follows a planned path into the region: an S-curve
+dropped (a decline). One frame is one sighting of a region, however many
+polygons it has there. A bay that becomes sure only when the swing across the
+aisle before it would be tighter than the car can follow is passed too. The
+car keeps its lane until it is near, then follows a planned path into the
+region: an S-curve
 for regions along the road, a straight-arc-straight turn for bays across it,
 with a speed profile that stops at the goal. With no target it keeps its lane
 at cruise speed and never stops (a decline). Actions are highway-env
