@@ -186,7 +186,9 @@ def gennav_factory(preset: str):
 def bench_model(policy: GennavPolicy, n: int = 20, threads: int = 2, width: int = 640, height: int = 360,
                 seed: int = 0) -> dict:
     """ms per sample at batch 1 and batch 32 on synthetic frames (text embedding cached;
-    the uncached text encoding time is reported separately), parameter counts."""
+    the uncached text encoding time is reported separately), parameter counts. The
+    means are the headline figures; the medians over calls (`*_p50`) are also given
+    because this shared 2-core machine's speed drifts during a run."""
     from envs.spec import CameraSpec
     torch.set_num_threads(threads)
     rng = np.random.default_rng(seed)
@@ -196,15 +198,18 @@ def bench_model(policy: GennavPolicy, n: int = 20, threads: int = 2, width: int 
            for _ in range(32)]
     policy.predict(obs[0])
     policy.predict_batch(obs[:4])
-    t = time.perf_counter()
+    calls = []
     for i in range(n):
+        t = time.perf_counter()
         policy.predict(obs[i % 32])
-    b1 = (time.perf_counter() - t) * 1000 / n
-    t = time.perf_counter()
-    reps = 2
-    for _ in range(reps):
+        calls.append((time.perf_counter() - t) * 1000)
+    b1 = float(np.mean(calls))
+    batches = []
+    for _ in range(3):
+        t = time.perf_counter()
         policy.predict_batch(obs)
-    b32 = (time.perf_counter() - t) * 1000 / (32 * reps)
+        batches.append((time.perf_counter() - t) * 1000 / 32)
+    b32 = float(np.mean(batches))
     t = time.perf_counter()
     policy.text.encoder.encode(["Stop right behind the second blue van on the left side."])
     text_ms = (time.perf_counter() - t) * 1000
@@ -212,5 +217,7 @@ def bench_model(policy: GennavPolicy, n: int = 20, threads: int = 2, width: int 
     trainable = sum(p.numel() for n_, p in policy.model.named_parameters() if not n_.startswith("backbone.")
                     or not policy.model.frozen_backbone())
     return {"policy": policy.name, "ms_per_sample_batch1": round(b1, 2), "ms_per_sample_batch32": round(b32, 2),
+            "ms_per_sample_batch1_p50": round(float(np.median(calls)), 2),
+            "ms_per_sample_batch32_p50": round(float(np.median(batches)), 2),
             "text_encode_ms_uncached": round(text_ms, 2), "params": int(params), "trained_params": int(trainable),
             "threads": threads, "frame": [width, height], "checkpoint": policy.checkpoint}

@@ -135,3 +135,15 @@ def test_the_fused_effnet_backbone_equals_the_package_layers():
             assert a.shape == b.shape == (2, 112, hw[0] // 16, hw[1] // 16)
             assert a.is_contiguous()
             assert float((a - b).abs().max()) < 1e-3 * float(b.abs().max())
+
+
+def test_bench_model_reports_means_medians_and_sizes():
+    from policies.gennav.model import Gennav
+    from policies.gennav.policy import GennavPolicy, bench_model
+    from policies.gennav.testing import tiny_config
+    cfg = tiny_config()
+    pol = GennavPolicy(model=Gennav(cfg.model), cfg=cfg)
+    r = bench_model(pol, n=3, threads=1, width=160, height=90)
+    for k in ("ms_per_sample_batch1", "ms_per_sample_batch32", "ms_per_sample_batch1_p50", "ms_per_sample_batch32_p50"):
+        assert r[k] > 0
+    assert r["params"] == sum(p.numel() for p in pol.model.parameters()) and r["frame"] == [160, 90]
