@@ -324,10 +324,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--backend", choices=["local", "ray", "both"], default=None, help="loop --workers: default both")
     b.add_argument("--ray-address", default=None, metavar="ADDR", help="loop --workers: join this Ray cluster")
     b.set_defaults(fn=_cmd_bench)
-    from sim_eval.cli_train import add_bench_model, add_gennav_eval_parser, add_train_parser
+    from sim_eval.cli_train import add_bench_model, add_gennav_eval_parser, add_text_probe_parser, add_train_parser
     add_bench_model(b)
     add_train_parser(sub)
     add_gennav_eval_parser(sub)
+    add_text_probe_parser(sub)
     from sim_eval.cli_dataset import register as register_dataset
     register_dataset(sub, b)
     _add_dataset_backend(sub)

@@ -1,13 +1,14 @@
 """`sim-eval train`, `sim-eval bench model` and `sim-eval gennav-eval` (GENNAV).
 
 Wiring (in sim_eval.cli.build_parser): `add_train_parser(sub)`,
-`add_gennav_eval_parser(sub)` and `add_bench_model(bench_parser)` (adds the
+`add_gennav_eval_parser(sub)`, `add_text_probe_parser(sub)` and `add_bench_model(bench_parser)` (adds the
 `model` choice to `sim-eval bench`).
 
     sim-eval train --split train --n 24000 --out policies/checkpoints/gennav.pt --preset gennav
     sim-eval train --data DIR [--val-data DIR] --out PATH [--config FILE] [--resume]
     sim-eval bench model [--policy gennav] [--checkpoint PATH] --json
     sim-eval gennav-eval --split test --n 758 --out DIR [--checkpoint NAME=PATH ...]
+    sim-eval text-probe [--text-kind minilm|hf|hash] [--text-path DIR] [--json]
 """
 from __future__ import annotations
 
@@ -215,6 +216,41 @@ def add_bench_model(bench_parser) -> None:
             return _cmd_bench_model(args)
         return prev(args)
     bench_parser.set_defaults(fn=fn)
+
+
+# -- text probe ----------------------------------------------------------------------
+def _cmd_text_probe(args) -> int:
+    from policies.gennav.config import ConfigError, TextConfig
+    from policies.gennav.text import make_text_encoder
+    from policies.gennav.text_probe import run_text_probe
+    if args.n < 10 or args.n_test < 1:
+        raise UserError(f"text-probe: --n {args.n} / --n-test {args.n_test}; allowed: --n >= 10, --n-test >= 1")
+    try:
+        cfg = TextConfig(kind=args.text_kind, path=args.text_path)
+        cfg._validate("text")
+        encoder = make_text_encoder(cfg)
+    except (ConfigError, FileNotFoundError, OSError, ImportError, ValueError) as e:
+        raise UserError(f"text-probe: text encoder {args.text_kind!r}: {str(e).splitlines()[0]}") from None
+    res = run_text_probe(encoder, args.n, args.n_test, args.seed)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{'slot':10s} {'base %':>7s} {'paraphrase %':>13s}   ({res['encoder']}, {res['n_train']} training instructions)")
+        for slot, acc in res["accuracy"].items():
+            print(f"{slot:10s} {acc['base']:7.1f} {acc['paraphrase']:13.1f}")
+    return 0
+
+
+def add_text_probe_parser(sub) -> None:
+    t = sub.add_parser("text-probe", help="linear probes: does a frozen text encoder carry slots over to the "
+                                          "held-out paraphrase wording?")
+    t.add_argument("--text-kind", default="minilm", choices=["minilm", "hf", "sentence-transformers", "hash"])
+    t.add_argument("--text-path", default=None, help="local directory of an hf / sentence-transformers encoder")
+    t.add_argument("--n", type=int, default=3000, help="training instructions per phrasing set (base, augment)")
+    t.add_argument("--n-test", type=int, default=800, help="test instructions per phrasing set (base, paraphrase)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(fn=_cmd_text_probe)
 
 
 # -- GENNAV + ablations on a split --------------------------------------------------
