@@ -509,20 +509,22 @@ class GoalController:
         lo, hi = span[0] + cfg.inside_margin_m, span[1] - cfg.inside_margin_m
         if not (math.isfinite(lo) and math.isfinite(hi)):
             lo, hi = -math.inf, math.inf       # span not seen (only measured within 35 m): no limit
+        shift, back = cfg.max_clearance_shift_m + 1e-9, cfg.max_clearance_back_m + 1e-9
 
-        def sideways(k: int, inside: bool) -> float | None:
-            v = vg + toward * 0.1 * k
-            if (toward and abs(vg - v0) > 0.1 * k - 1e-9 and 0.1 * k <= cfg.max_clearance_shift_m + 1e-9
-                    and (not inside or lo <= v <= hi)):
-                return v
-            return None
-        for inside, back_m in ((True, cfg.max_clearance_back_m), (False, cfg.max_clearance_shift_m)):
-            for k in range(1, int(round(max(back_m, cfg.max_clearance_shift_m) / 0.1)) + 1):
-                v = sideways(k, inside)
-                if v is not None and not blocked(ug, v):
-                    return ug, v
-                if 0.1 * k <= back_m + 1e-9 and not blocked(ug - 0.1 * k, vg):
-                    return ug - 0.1 * k, vg
+        def candidates():
+            """Poses nearest first, first those that keep the centre inside the region,
+            then the moves towards the lane that leave it (and backs beyond `back`)."""
+            for first_pass in (True, False):
+                for k in range(1, int(round(max(back, shift) / 0.1)) + 1):
+                    d = 0.1 * k
+                    v = vg + toward * d
+                    if toward and abs(vg - v0) > d - 1e-9 and d <= shift and (lo <= v <= hi) is first_pass:
+                        yield ug, v
+                    if (d <= back) is first_pass and d <= max(back, shift):
+                        yield ug - d, vg
+        for u, v in candidates():
+            if not blocked(u, v):
+                return u, v
         return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:

@@ -120,7 +120,8 @@ class _FusedMBConv(nn.Module):
         self.expand = _FusedConv(blk._expand_conv, blk._bn0, True) if a.expand_ratio != 1 else None
         self.depthwise = _FusedConv(blk._depthwise_conv, blk._bn1, True)
         self.project = _FusedConv(blk._project_conv, blk._bn2, False)
-        self.skip = bool(a.id_skip and a.stride in (1, [1], (1,), [1, 1]) and a.input_filters == a.output_filters)
+        strides = a.stride if isinstance(a.stride, (list, tuple)) else [a.stride]
+        self.skip = bool(a.id_skip and all(st == 1 for st in strides) and a.input_filters == a.output_filters)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.expand(x) if self.expand is not None else x
@@ -152,8 +153,8 @@ class EffNetLite0(_Frozen):
         self.out_channels = 112
         for p in self.parameters():
             p.requires_grad_(False)
-        self.channels_last = fuse
-        if fuse:     # oneDNN's depthwise convolutions run about 1.5x faster in NHWC on this CPU
+        self.channels_last = fuse     # oneDNN's depthwise convolutions run about 1.5x faster in NHWC here
+        if fuse:
             self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor, cond=None) -> torch.Tensor:
