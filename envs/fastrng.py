@@ -30,3 +30,15 @@ def weighted_index(rng: np.random.Generator, weights, cum: np.ndarray | None = N
 
 def uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return lo + (hi - lo) * rng.random()
+
+
+def weighted_key(rng: np.random.Generator, table: dict):
+    """A key of `table` drawn with probabilities proportional to its values."""
+    keys = list(table)
+    return keys[weighted_index(rng, [table[k] for k in keys])]
+
+
+def pick(rng: np.random.Generator, items):
+    """One of `items`, uniformly (one `rng.integers` draw)."""
+    items = list(items)
+    return items[int(rng.integers(len(items)))]

@@ -32,6 +32,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from envs.fastrng import pick
 from envs.vocab import CATEGORIES, COLORS, DEFAULT_PLACE, RELATIONS, SIDES, VEHICLE_CATEGORIES
 
 PHRASINGS = ("base", "paraphrase", "augment")
@@ -285,10 +286,6 @@ def _check_phrasing(phrasing: str) -> None:
         raise ValueError(f"unknown phrasing {phrasing!r}; allowed: {', '.join(PHRASINGS)}")
 
 
-def _pick(rng: np.random.Generator, items):
-    return items[int(rng.integers(len(items)))]
-
-
 def _article(det: str, next_word: str) -> str:
     if det == "a" and next_word[:1].lower() in "aeiou":
         return "an"
@@ -300,22 +297,22 @@ def describe(descriptor: Descriptor, rng: np.random.Generator, phrasing: str = "
     """The noun phrase of a descriptor: "the second parked red car on the right"."""
     _check_phrasing(phrasing)
     d = descriptor
-    noun = _pick(rng, CATEGORY_PHRASES[phrasing][d.category])
+    noun = pick(rng, CATEGORY_PHRASES[phrasing][d.category])
     person = d.category in PEOPLE
     core = noun
     if d.color is not None:
-        cword = _pick(rng, COLOR_WORDS[phrasing][d.color])
-        pattern = _pick(rng, COLOR_PATTERNS[phrasing]["person" if person else "object"])
+        cword = pick(rng, COLOR_WORDS[phrasing][d.color])
+        pattern = pick(rng, COLOR_PATTERNS[phrasing]["person" if person else "object"])
         core = pattern.format(c=cword, n=noun)
     pre: list[str] = []
     post: list[str] = []
     if d.place is not None:
-        phrase = _pick(rng, PLACE_PHRASES[phrasing][d.place])
+        phrase = pick(rng, PLACE_PHRASES[phrasing][d.place])
         (pre if d.place in PRE_PLACES else post).append(phrase)
     if d.side is not None:
-        post.append(_pick(rng, SIDE_PHRASES[phrasing][d.side]))
+        post.append(pick(rng, SIDE_PHRASES[phrasing][d.side]))
     if d.ordinal is not None:
-        pre.insert(0, _pick(rng, ORDINAL_PHRASES[phrasing][d.ordinal]))
+        pre.insert(0, pick(rng, ORDINAL_PHRASES[phrasing][d.ordinal]))
         det = "the"
     elif determiner is not None:
         det = determiner
@@ -351,12 +348,12 @@ def compose_instruction(verb: str | None, relation: str, descriptor: Descriptor,
     if relation not in RELATIONS:
         raise ValueError(f"unknown relation {relation!r}; allowed: {', '.join(RELATIONS)}")
     if verb is None:
-        verb = _pick(rng, VERBS[phrasing])
+        verb = pick(rng, VERBS[phrasing])
     ti = int(rng.integers(len(TEMPLATES[phrasing])))
     template = TEMPLATES[phrasing][ti]
-    rel = _pick(rng, RELATION_PHRASES[phrasing][relation])
+    rel = pick(rng, RELATION_PHRASES[phrasing][relation])
     if family == "parking" and relation in BAY_RELATIONS and float(rng.random()) < 0.5:
-        rel = f"{_pick(rng, BAY_FILLERS[phrasing])} {rel}"
+        rel = f"{pick(rng, BAY_FILLERS[phrasing])} {rel}"
     lm = describe(descriptor, rng, phrasing)
     text = template.format(verb=verb, Verb=verb[:1].upper() + verb[1:], rel=rel,
                            Rel=rel[:1].upper() + rel[1:], lm=lm)

@@ -24,6 +24,19 @@ def test_weighted_index_follows_the_weights():
     assert counts[1] == 0 and 0.7 < counts[2] / 4000 < 0.8
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_weighted_key_and_pick_draw_like_numpy(seed):
+    """One double per weighted key and one integer per pick, like numpy's choice and integers."""
+    table = {"a": 0.5, "b": 0.0, "c": 1.5}
+    items = ("x", "y", "z", "w")
+    a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+    for _ in range(300):
+        p = np.array(list(table.values()))
+        assert fastrng.weighted_key(b, table) == list(table)[int(a.choice(3, p=p / p.sum()))]
+        assert fastrng.pick(b, items) == items[int(a.integers(len(items)))]
+    assert "b" not in {fastrng.weighted_key(b, table) for _ in range(500)}
+
+
 def test_oriented_rect_corners():
     r = oriented_rect(1.0, 2.0, math.pi / 2, 4.0, 2.0)
     np.testing.assert_allclose(r, [[2, 0], [2, 4], [0, 4], [0, 0]], atol=1e-12)

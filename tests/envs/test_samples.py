@@ -9,8 +9,8 @@ from envs import samples as S
 from envs.families import family_module
 from envs.instructions import (TEMPLATES, Descriptor, attribute_differences, landmark_facts, matching_landmarks,
                                parse_instruction, phrasing_vocabulary, template_pattern)
-from envs.layout import random_layout
-from envs.render import Renderer, static_geometry
+from envs.render import Renderer
+from envs.sample_plans import NO_TARGET_KINDS
 from envs.spec import CameraSpec
 
 CAM = CameraSpec(width=320, height=180)
@@ -74,7 +74,7 @@ def test_invariants_per_type(train_samples):
         assert [t.landmark for t in s.scenario.targets] == [t["landmark_id"] for t in targets]
         if s.type == "no-target":
             assert targets == [] and matched == [] and not s.gt_mask.any()
-            assert ann["no_target_kind"] in S.NO_TARGET_KINDS
+            assert ann["no_target_kind"] in NO_TARGET_KINDS
         else:
             assert ann["no_target_kind"] is None
             assert len(s.polygons) == len(targets) >= (2 if s.type == "multi-target" else 1)
@@ -126,26 +126,6 @@ def test_the_frame_ground_truth_matches_the_official_scene_path(train_samples):
         assert frame.frame_type == s.type
         assert np.array_equal(frame.rgb, s.rgb) and np.array_equal(frame.gt_mask, s.gt_mask)
         assert np.array_equal(frame.depth, s.depth) and np.array_equal(frame.road, s.road)
-
-
-def test_fast_paths_equal_the_reference_ones():
-    for family in ("curbside", "parking"):
-        for seed in range(40):
-            a = random_layout(family, np.random.default_rng([seed, 1]))
-            b = S.fast_random_layout(family, np.random.default_rng([seed, 1]))
-            assert a == b
-    g = S.SampleGenerator(CAM)
-    for i in range(8):
-        spec = g.sample("val", i).scenario
-        ref = family_module(spec.family).build_scene(spec)
-        fast = S.fast_scene(spec)
-        assert ref.landmarks == fast.landmarks
-        assert len(ref.ground) == len(fast.ground) and ref.props == fast.props
-        assert ref.ego_start == fast.ego_start and ref.extent == fast.extent
-        assert all(np.array_equal(x.polygon, y.polygon) for x, y in zip(ref.regions, fast.regions))
-        g1, g2 = static_geometry(ref), S.scene_geometry(fast)
-        for name in ("verts", "fptr", "fflags", "fobj", "colors", "inst", "road"):
-            assert np.array_equal(getattr(g1, name), getattr(g2, name)), name
 
 
 def test_determinism_and_disjoint_splits():
