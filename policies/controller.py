@@ -17,7 +17,9 @@ region: an S-curve
 for regions along the road, a straight-arc-straight turn for bays across it,
 with a speed profile that stops at the goal. With no target it keeps its lane
 at cruise speed and never stops (a decline). Actions are highway-env
-ContinuousAction values in [-1, 1].
+ContinuousAction values in [-1, 1]. The geometry it stands on lives beside it:
+`policies.ground_geometry` (image to ground, obstacle points, the footprint)
+and `policies.path_tracking` (the S, distances along a path, the tracker).
 """
 from __future__ import annotations
 
@@ -29,11 +31,11 @@ import numpy as np
 from envs.camera import Camera
 from envs.config import ConfigError, check_range
 from envs.spec import CameraSpec
+from policies.ground_geometry import footprint_touches, ground_polygon, obstacle_points, polygon_centroid_axis
+from policies.path_tracking import closest_index, distance_along, s_curve, s_radius, track
 
 ACCEL_RANGE = 5.0              # highway-env ContinuousAction: [-5, 5] m/s^2
 STEER_RANGE = math.pi / 4      # [-pi/4, pi/4]
-WHEELBASE = 5.0                # highway-env Vehicle.LENGTH used by its bicycle model
-CAR_LENGTH, CAR_WIDTH = 5.0, 2.0   # highway-env Vehicle.LENGTH / WIDTH
 
 
 @dataclass(frozen=True)
@@ -135,81 +137,6 @@ class GoalHypothesis:
         self.weight = tot
         self.hits += int(count)
         self.last_range = rng
-
-
-def ground_polygon(camera: Camera, pose, poly_px: np.ndarray, max_range: float) -> np.ndarray | None:
-    """Back-project an image polygon onto the ground; None if it is unusable."""
-    poly = np.asarray(poly_px, dtype=np.float64)
-    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all():
-        return None
-    g = camera.backproject_ground(pose, poly)
-    ok = np.isfinite(g).all(axis=1)
-    if ok.sum() < 3:
-        return None
-    g = g[ok]
-    r = np.hypot(g[:, 0] - pose.C[0], g[:, 1] - pose.C[1])
-    if r.min() > max_range:
-        return None
-    # clamp far vertices (near the horizon) to the max range along their ray
-    far = r > max_range
-    if far.any():
-        d = g[far] - pose.C[:2]
-        g[far] = pose.C[:2] + d * (max_range / r[far])[:, None]
-    return g
-
-
-def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, step: int = 6,
-                    min_height: float = 0.25, max_height: float = 2.5) -> np.ndarray:
-    """World xy of what stands 0.25-2.5 m above the ground within `max_range`,
-    from the camera's z-depth (every `step`-th pixel): vehicles, people, cones,
-    walls. World z points down (the ground is z = 0)."""
-    d = np.asarray(depth, dtype=np.float64)
-    if d.ndim != 2:
-        return np.zeros((0, 2))
-    H, W = d.shape
-    sy = max(1, int(round(step * H / camera.height)))
-    sx = max(1, int(round(step * W / camera.width)))
-    vv, uu = np.mgrid[sy // 2:H:sy, sx // 2:W:sx]
-    z = d[vv, uu].reshape(-1)
-    ok = np.isfinite(z) & (z > 0) & (z < max_range)
-    if not ok.any():
-        return np.zeros((0, 2))
-    # pixel coordinates in the camera's own resolution
-    uv = np.column_stack([uu.reshape(-1)[ok] * (camera.width / W), vv.reshape(-1)[ok] * (camera.height / H)])
-    pts = camera.backproject_depth(pose, uv, z[ok])
-    keep = (pts[:, 2] < -min_height) & (pts[:, 2] > -max_height)
-    return pts[keep, :2]
-
-
-def footprint_touches(points: np.ndarray, centre, direction, margin: float, ahead: float = 0.0) -> bool:
-    """Whether any point lies inside the car's rectangle (plus `margin`, and
-    `ahead` more in front) centred at `centre` with its length along the unit
-    vector `direction`."""
-    rel = np.asarray(points) - np.asarray(centre)
-    du = rel @ np.asarray(direction)
-    dv = rel @ np.array([-direction[1], direction[0]])
-    half = CAR_LENGTH / 2 + margin
-    return bool(((du > -half) & (du < half + ahead) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).any())
-
-
-def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Area centroid, principal-axis angle and area of a ground polygon."""
-    x, y = g[:, 0], g[:, 1]
-    xs, ys = np.roll(x, -1), np.roll(y, -1)
-    cross = x * ys - xs * y
-    area = cross.sum() / 2
-    if abs(area) < 1e-6:
-        c = g.mean(0)
-        d = g - c
-    else:
-        cx = ((x + xs) * cross).sum() / (6 * area)
-        cy = ((y + ys) * cross).sum() / (6 * area)
-        c = np.array([cx, cy])
-        d = g - c
-    cov = d.T @ d
-    w, v = np.linalg.eigh(cov)
-    major = v[:, int(np.argmax(w))]
-    return c, float(math.atan2(major[1], major[0])), abs(float(area))
 
 
 @dataclass
@@ -393,7 +320,7 @@ class GoalController:
                     vk = vg + toward * 0.25 * k
                     if k and (vk - v0) * -toward < 0.5:
                         return
-                    u, v = _s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m, strict=True)
+                    u, v = s_curve(ux, v0, ug - cfg.settle_m, vk, cfg.s_curve_radius_m, strict=True)
                     # too close for the S at its radius: stop where the path is at the stop's u (mid-S)
                     yield u, v, ug, float(np.interp(ug, u, v)), math.inf
         else:
@@ -415,12 +342,12 @@ class GoalController:
                     v_start = want + side * 0.3 * k
                     if k and (v_start - (vg - side * R)) * side > 0:
                         return                    # the arc would overshoot the bay
-                    u1, v1 = _s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
+                    u1, v1 = s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
                     keep = u1 < u_arc - 3.05
                     u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
                     v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
                                         [vg, vg + side * 6.0]])
-                    yield u, v, ug, vg, _s_radius(u_arc - 3.0 - u1[1], v_start - v0)
+                    yield u, v, ug, vg, s_radius(u_arc - 3.0 - u1[1], v_start - v0)
         first = None
         for u, v, gu, gv, radius in candidates():
             xy, stop = self._polyline(u, v, gu, gv, c, s)
@@ -450,14 +377,14 @@ class GoalController:
         obs = self._obstacles()
         if obs is None or not len(obs) or len(path) < 2:
             return None
-        i0, _ = _closest_index(path, p)
-        i1, _ = _closest_index(path, stop)
+        i0, _ = closest_index(path, p)
+        i1, _ = closest_index(path, stop)
         if i1 <= i0:
             return None
         seg = path[i0:i1 + 2]
         # resample every 0.5 m up to the stop
         d = np.concatenate([[0.0], np.cumsum(np.hypot(*(seg[1:] - seg[:-1]).T))])
-        end = _distance_along(path, path[i0], stop)
+        end = distance_along(path, path[i0], stop)
         ts = np.arange(0.0, min(end, d[-1]) + 1e-9, 0.5)
         if len(ts) < 2:
             return None
@@ -575,7 +502,7 @@ class GoalController:
                 st.latched = True            # committed: the path leaves the lane / turns in now
         path = st.path
         p = np.array([x, y])
-        remaining = _distance_along(path, p, st.stop_xy)
+        remaining = distance_along(path, p, st.stop_xy)
         v_ref = min(cfg.cruise_speed_mps, math.sqrt(max(0.0, 2 * cfg.decel_mps2 * max(remaining - 0.2, 0.0))))
         if remaining < 18.0:
             v_ref = min(v_ref, cfg.approach_speed_mps)
@@ -583,7 +510,7 @@ class GoalController:
             v_ref = min(v_ref, cfg.bay_speed_mps)
         if remaining < 0.35 or st.arrived:
             v_ref = 0.0
-        steer = _track(path, p, h, preview=cfg.preview_s * abs(speed))
+        steer = track(path, p, h, preview=cfg.preview_s * abs(speed))
         acc = np.clip(1.5 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
         if v_ref == 0.0:
             acc = -min(ACCEL_RANGE, max(2.0, 3.0 * speed)) if speed > 0.05 else -0.3 * speed
@@ -600,7 +527,7 @@ class GoalController:
         lane = np.array([-s, c]) * self.state.lane_y
         u = c * x + s * y
         path = np.array([lane + (u - 8.0) * np.array([c, s]), lane + (u + 30.0) * np.array([c, s])])
-        steer = _track(path, np.array([x, y]), h)
+        steer = track(path, np.array([x, y]), h)
         acc = np.clip(1.0 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
         return np.array([acc / ACCEL_RANGE, np.clip(steer / STEER_RANGE, -1, 1)])
 
@@ -611,85 +538,3 @@ class GoalController:
     @property
     def arrived(self) -> bool:
         return self.state.arrived
-
-
-def _s_radius(length: float, dv: float) -> float:
-    """Tightest radius of a cosine S shifting `dv` across over `length` along the road."""
-    if abs(dv) < 0.05:
-        return math.inf
-    return float(2.0 * max(length, 1e-3) ** 2 / (math.pi ** 2 * abs(dv)))
-
-
-def _s_curve(u0: float, v0: float, ug: float, vg: float, R: float,
-             strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Straight along v0, then a cosine S shifting to vg whose tightest radius
-    is R, ending at (ug, vg) heading along the road, then a run-out. If there
-    is not enough room, the S starts right away and is tighter, or with
-    `strict` keeps radius R and ends beyond ug."""
-    dv = vg - v0
-    if abs(dv) < 0.05:
-        return np.array([u0, ug, ug + 8.0]), np.array([v0, vg, vg])
-    length = math.pi * math.sqrt(R * abs(dv) / 2)   # max curvature dv pi^2 / (2 L^2) = 1 / R
-    us = max(ug - length, u0 + 0.5)
-    if not strict:
-        length = max(ug - us, 1.0)
-    t = np.linspace(0, 1, 24)[1:]
-    u = np.concatenate([[u0, us], us + length * t, [max(ug, us + length) + 8.0]])
-    v = np.concatenate([[v0, v0], v0 + dv * (1 - np.cos(np.pi * t)) / 2, [vg]])
-    return u, v
-
-
-def _closest_index(path: np.ndarray, p: np.ndarray) -> tuple[int, float]:
-    seg = path[1:] - path[:-1]
-    rel = p - path[:-1]
-    L2 = (seg ** 2).sum(1) + 1e-12
-    t = np.clip((rel * seg).sum(1) / L2, 0, 1)
-    proj = path[:-1] + seg * t[:, None]
-    d = ((proj - p) ** 2).sum(1)
-    i = int(np.argmin(d))
-    return i, float(t[i])
-
-
-def _distance_along(path: np.ndarray, p: np.ndarray, goal: np.ndarray) -> float:
-    """Path length from the projection of p to the path point nearest the goal."""
-    i, t = _closest_index(path, p)
-    j, tg = _closest_index(path, goal)
-    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
-    if j < i or (j == i and tg < t):
-        return 0.0
-    if j == i:
-        return float((tg - t) * seg_len[i])
-    return float((1 - t) * seg_len[i] + seg_len[i + 1:j].sum() + tg * seg_len[j])
-
-
-def _turn_ahead(path: np.ndarray, i: int, t: float, preview: float) -> float:
-    """How much the path direction turns between the closest point and `preview` metres on."""
-    if preview <= 0 or i + 1 >= len(path) - 1:
-        return 0.0
-    seg_len = np.hypot(*(path[1:] - path[:-1]).T)
-    pos, k = (1 - t) * seg_len[i], i
-    while preview > pos and k + 1 < len(seg_len):
-        k += 1
-        pos += seg_len[k]
-    a, b = path[i + 1] - path[i], path[k + 1] - path[k]
-    return (math.atan2(b[1], b[0]) - math.atan2(a[1], a[0]) + math.pi) % (2 * math.pi) - math.pi
-
-
-def _track(path: np.ndarray, p: np.ndarray, heading: float, k_e: float = 0.5,
-           preview: float = 0.0) -> float:
-    """Steering that makes the car's CENTRE follow the polyline. The centre of
-    highway-env's bicycle moves along heading + beta, beta = atan(tan(delta) / 2)
-    (the slip follows the steering at once), and the heading turns at
-    v sin(beta) / (L/2). So the slip is chosen to point the centre's velocity
-    along the path direction `preview` metres ahead, less a correction for the
-    lateral error: on a curve this settles at the steady-state slip by itself,
-    and at a curve's entry it turns the right way at once."""
-    i, t = _closest_index(path, p)
-    seg = path[i + 1] - path[i]
-    psi = math.atan2(seg[1], seg[0])
-    rel = p - (path[i] + seg * t)
-    e = -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]
-    psi_ahead = psi + _turn_ahead(path, i, t, preview)
-    err = (psi_ahead - heading + math.pi) % (2 * math.pi) - math.pi
-    beta = float(np.clip(err - math.atan(k_e * e), -0.44, 0.44))    # |beta| <= its value at 45 deg
-    return float(math.atan(2 * math.tan(beta)))

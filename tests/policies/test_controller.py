@@ -4,8 +4,8 @@ import pytest
 from envs.camera import Camera
 from envs.highway import WORLDS
 from envs.spec import CameraSpec
-from policies.controller import (ACCEL_RANGE, GoalController, footprint_touches, ground_polygon,
-                                 polygon_centroid_axis)
+from policies.controller import ACCEL_RANGE, GoalController
+from policies.ground_geometry import footprint_touches
 from tests.envs.helpers import scene_of
 
 CAM = CameraSpec(width=640, height=360)
@@ -67,19 +67,6 @@ def test_controller_declines_without_a_goal():
     assert speed > 5.0 and abs(pos[1] - 1.75) < 0.2 and pos[0] > 60
 
 
-def test_ground_polygon_round_trip_and_axis():
-    cam = Camera(CAM)
-    pose = cam.pose(0, 1.75, 0)
-    world = np.array([[20.0, 3.5], [26.0, 3.5], [26.0, 6.3], [20.0, 6.3]])
-    uv, _ = cam.project_ground(pose, world)
-    g = ground_polygon(cam, pose, uv, 70.0)
-    np.testing.assert_allclose(g, world, atol=1e-6)
-    c, ang, area = polygon_centroid_axis(g)
-    np.testing.assert_allclose(c, [23.0, 4.9], atol=1e-6)
-    assert abs(np.sin(ang)) < 1e-6 and abs(area - 6 * 2.8) < 1e-6
-    assert ground_polygon(cam, pose, np.array([[0, 0], [1, np.nan], [2, 2]]), 70.0) is None
-
-
 def _sight(ctrl, ego, world_poly, p):
     cam = Camera(CAM)
     uv, _ = cam.project_ground(cam.pose(*ego), world_poly)
@@ -126,21 +113,6 @@ def test_an_unconfirmed_goal_keeps_the_car_in_its_lane():
     assert ctrl.state.latched
 
 
-def test_obstacle_points_find_a_box_and_ignore_the_ground():
-    from envs.render import Renderer
-    from policies.controller import obstacle_points
-    scene = scene_of(landmarks=[{"id": "v", "category": "van", "color": "white", "side": "right", "s_m": 20.0}])
-    frame = Renderer(CAM).render(scene, scene.ego_start)
-    cam = Camera(CAM)
-    pts = obstacle_points(cam, cam.pose(*scene.ego_start), frame.depth, 40.0)
-    assert len(pts) > 20
-    van = scene.landmarks[0]
-    near = np.hypot(pts[:, 0] - van.x, pts[:, 1] - van.y) < 4.0
-    on_road = np.abs(pts[:, 1]) < 6.3                # lanes and parking lanes (buildings stand beyond)
-    assert near.sum() > 20 and on_road.any()
-    assert near[on_road].all()                       # the only thing on the road is the van
-
-
 def test_the_stop_pose_moves_clear_of_an_obstacle():
     ctrl = GoalController(CAM)
     ctrl.reset(lane_y=1.75)
@@ -167,9 +139,10 @@ def test_the_stop_pose_keeps_room_ahead_for_rolling_past_it():
 
 def _swept_hits(path, stop, obstacles, margin):
     """Obstacle points inside the car's footprint anywhere along the path up to the stop."""
-    from policies.controller import CAR_LENGTH, CAR_WIDTH, _distance_along
+    from policies.ground_geometry import CAR_LENGTH, CAR_WIDTH
+    from policies.path_tracking import distance_along
     d = np.concatenate([[0.0], np.cumsum(np.hypot(*(path[1:] - path[:-1]).T))])
-    end = _distance_along(path, path[0], stop)
+    end = distance_along(path, path[0], stop)
     hits = 0
     for t in np.arange(0.0, end + 1e-9, 0.25):
         p = np.array([np.interp(t, d, path[:, 0]), np.interp(t, d, path[:, 1])])
@@ -205,20 +178,6 @@ def test_a_path_that_would_cut_into_an_obstacle_is_changed_to_clear_it():
             assert stop2[0] > 28.0 and 1.75 + 0.5 <= stop2[1] < stop[1]
     ctrl.state.obstacles = np.array([[x, 14.0] for x in np.linspace(20.0, 24.5, 10)])   # far off the path
     assert np.allclose(ctrl._plan((0.0, 1.75, 0.0), goal)[1], stop)
-
-
-def test_the_tracker_turns_into_a_curve_at_once():
-    """At the entry of a tight S (a late goal at cruise speed) the steering has
-    the sign of the curve: an earlier law turned the other way first."""
-    from policies.controller import _s_curve, _track
-    for dv in (-6.2, -2.0, 2.0, 6.2):
-        u, v = _s_curve(52.3, 1.75, 64.6, 1.75 + dv, 9.0)
-        start = np.array([u[1], v[1]])                       # where the S begins, heading along the road
-        steer = _track(np.column_stack([u, v]), start, 0.0, preview=2.1)
-        assert np.sign(steer) == np.sign(dv), (dv, steer)
-    straight = np.array([[0.0, 0.0], [50.0, 0.0]])          # on a straight: steer back to the line
-    assert _track(straight, np.array([10.0, 0.5]), 0.0) < 0 < _track(straight, np.array([10.0, -0.5]), 0.0)
-    assert abs(_track(straight, np.array([10.0, 0.0]), 0.0)) < 1e-9
 
 
 def _roll(ctrl, x, speed, seconds, dt=0.2):

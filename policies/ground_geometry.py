@@ -1,0 +1,87 @@
+"""From the camera to the ground plane, for the goal controller: predicted
+image polygons back-projected onto the flat ground, obstacle points from the
+depth buffer, and the car's footprint tested against them."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs.camera import Camera
+
+CAR_LENGTH, CAR_WIDTH = 5.0, 2.0   # highway-env Vehicle.LENGTH / WIDTH
+
+
+def ground_polygon(camera: Camera, pose, poly_px: np.ndarray, max_range: float) -> np.ndarray | None:
+    """Back-project an image polygon onto the ground; None if it is unusable."""
+    poly = np.asarray(poly_px, dtype=np.float64)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all():
+        return None
+    g = camera.backproject_ground(pose, poly)
+    ok = np.isfinite(g).all(axis=1)
+    if ok.sum() < 3:
+        return None
+    g = g[ok]
+    r = np.hypot(g[:, 0] - pose.C[0], g[:, 1] - pose.C[1])
+    if r.min() > max_range:
+        return None
+    # clamp far vertices (near the horizon) to the max range along their ray
+    far = r > max_range
+    if far.any():
+        d = g[far] - pose.C[:2]
+        g[far] = pose.C[:2] + d * (max_range / r[far])[:, None]
+    return g
+
+
+def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, step: int = 6,
+                    min_height: float = 0.25, max_height: float = 2.5) -> np.ndarray:
+    """World xy of what stands 0.25-2.5 m above the ground within `max_range`,
+    from the camera's z-depth (every `step`-th pixel): vehicles, people, cones,
+    walls. World z points down (the ground is z = 0)."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2:
+        return np.zeros((0, 2))
+    H, W = d.shape
+    sy = max(1, int(round(step * H / camera.height)))
+    sx = max(1, int(round(step * W / camera.width)))
+    vv, uu = np.mgrid[sy // 2:H:sy, sx // 2:W:sx]
+    z = d[vv, uu].reshape(-1)
+    ok = np.isfinite(z) & (z > 0) & (z < max_range)
+    if not ok.any():
+        return np.zeros((0, 2))
+    # pixel coordinates in the camera's own resolution
+    uv = np.column_stack([uu.reshape(-1)[ok] * (camera.width / W), vv.reshape(-1)[ok] * (camera.height / H)])
+    pts = camera.backproject_depth(pose, uv, z[ok])
+    keep = (pts[:, 2] < -min_height) & (pts[:, 2] > -max_height)
+    return pts[keep, :2]
+
+
+def footprint_touches(points: np.ndarray, centre, direction, margin: float, ahead: float = 0.0) -> bool:
+    """Whether any point lies inside the car's rectangle (plus `margin`, and
+    `ahead` more in front) centred at `centre` with its length along the unit
+    vector `direction`."""
+    rel = np.asarray(points) - np.asarray(centre)
+    du = rel @ np.asarray(direction)
+    dv = rel @ np.array([-direction[1], direction[0]])
+    half = CAR_LENGTH / 2 + margin
+    return bool(((du > -half) & (du < half + ahead) & (np.abs(dv) < CAR_WIDTH / 2 + margin)).any())
+
+
+def polygon_centroid_axis(g: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Area centroid, principal-axis angle and area of a ground polygon."""
+    x, y = g[:, 0], g[:, 1]
+    xs, ys = np.roll(x, -1), np.roll(y, -1)
+    cross = x * ys - xs * y
+    area = cross.sum() / 2
+    if abs(area) < 1e-6:
+        c = g.mean(0)
+        d = g - c
+    else:
+        cx = ((x + xs) * cross).sum() / (6 * area)
+        cy = ((y + ys) * cross).sum() / (6 * area)
+        c = np.array([cx, cy])
+        d = g - c
+    cov = d.T @ d
+    w, v = np.linalg.eigh(cov)
+    major = v[:, int(np.argmax(w))]
+    return c, float(math.atan2(major[1], major[0])), abs(float(area))
