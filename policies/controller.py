@@ -49,8 +49,6 @@ class ControllerConfig:
     turn_radius_m: float = 7.5          # into a bay across the road
     bay_straight_m: float = 2.8         # straight into the bay after the arc
     across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
-    bay_reach_m: float = 5.0            # ... and so is one reaching this far from the lane's centre
-    bay_near_edge_m: float = 3.0        # ... that keeps this far from it (a region in the aisle does not)
     bay_speed_mps: float = 2.2
     bay_aim_back_m: float = 0.4         # aim this far short (along the road) of the bay centre
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
@@ -457,23 +455,10 @@ class GoalController:
         return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:
-        """A bay across the road rather than a region along it: deeper than any
-        lane is wide (extents, which occlusion can only shrink), or reaching
-        farther from the lane than the aisle does (a bay whose deep end the
-        cars beside it hide still starts at the aisle's edge and goes on)."""
-        st, cfg = self.state, self.cfg
-        if not st.bays:
-            return False
-        if goal.extent[1] >= cfg.across_min_depth_m and goal.extent[1] > goal.extent[0]:
-            return True
-        lo, hi = goal.across_span
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            return False
-        lane_v = math.cos(st.road_heading) * st.lane_y
-        if (lo - lane_v) * (hi - lane_v) <= 0:
-            return False                  # it spans the lane's centre: not beside the aisle
-        near, far = sorted((abs(lo - lane_v), abs(hi - lane_v)))
-        return near >= cfg.bay_near_edge_m and far >= cfg.bay_reach_m
+        """A bay across the road (deeper than any lane is wide) rather than a
+        region along it; decided on extents, which occlusion can only shrink."""
+        return bool(self.state.bays and goal.extent[1] >= self.cfg.across_min_depth_m
+                    and goal.extent[1] > goal.extent[0])
 
     def merge_start(self) -> float | None:
         """Along-road coordinate where the path leaves the lane (None without a path)."""

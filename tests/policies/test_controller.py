@@ -60,35 +60,6 @@ def test_controller_parks_in_a_bay():
     assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
 
 
-def test_controller_parks_in_a_bay_whose_deep_end_is_hidden():
-    """Only the bay's first 3 m are ever seen (the cars beside it hide the rest): shallower than a
-    lane is wide, it still starts at the aisle's edge and reaches beyond it, so the car turns in
-    (it used to be taken for a region along the aisle, and the car stopped at the bay's mouth)."""
-    scene = scene_of("parking", ego={"speed_mps": 4.0})
-    seen = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 7.0], [31.1, 7.0]])
-    pos, speed, crashed, ctrl = _drive(scene, seen)
-    assert not crashed and ctrl.arrived
-    assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
-    end = ctrl.state.path[-1] - ctrl.state.path[-2]
-    assert ctrl.is_across(ctrl.state.goal) and abs(end[1]) > 3 * abs(end[0])     # it drove in, nose first
-
-
-@pytest.mark.parametrize("poly, bays, across", [
-    ([[31.1, 4.0], [33.9, 4.0], [33.9, 7.0], [31.1, 7.0]], True, True),    # a bay, deep end hidden
-    ([[31.1, -7.0], [33.9, -7.0], [33.9, -4.0], [31.1, -4.0]], True, True),  # ... on the other side
-    ([[31.1, 0.5], [33.9, 0.5], [33.9, 4.0], [31.1, 4.0]], True, False),   # in the aisle, as deep
-    ([[31.1, 4.0], [33.9, 4.0], [33.9, 7.0], [31.1, 7.0]], False, False),  # a street has no bays
-])
-def test_a_partly_seen_bay_is_told_from_a_region_in_the_aisle(poly, bays, across):
-    ctrl = GoalController(CAM)
-    ctrl.reset(lane_y=0.0, bays=bays)
-    for k in range(2):
-        _sight(ctrl, (12.0 + k, 0.0, 0.0), np.array(poly), 0.97)
-    goal = ctrl.state.goal
-    assert goal is not None and goal.extent[1] < ctrl.cfg.across_min_depth_m
-    assert ctrl.is_across(goal) is across
-
-
 def test_controller_declines_without_a_goal():
     scene = scene_of(ego={"speed_mps": 6.0})
     pos, speed, crashed, ctrl = _drive(scene, None, steps=60)
