@@ -27,7 +27,7 @@ from envs.spec import CameraSpec, EgoSpec, LandmarkSpec, ScenarioSpec, TargetSpe
 from envs.vocab import CATEGORIES, COLORS, RELATIONS
 
 SUITE_DIR = Path(__file__).parent / "suites"
-SUITES = ("smoke", "core", "no-target-stress", "goal-reach")
+SUITES = ("smoke", "core", "no-target-stress", "goal-reach", "parking-reach")
 CAMERA = CameraSpec()           # 1600x900, the paper's resolution
 EGO = EgoSpec(speed_mps=6.0)
 
@@ -244,13 +244,15 @@ def build_suite(name: str) -> list[ScenarioSpec]:
             plan.append((fam, typ))
     elif name == "goal-reach":
         plan = [("curbside" if i % 3 else "parking", f"reach:{15 + 45 * (i % 10) / 9:.1f}") for i in range(40)]
+    elif name == "parking-reach":     # the parking lot alone: bays across the aisle and targets along it
+        plan = [("parking", f"reach:{15 + 45 * (i % 10) / 9:.1f}") for i in range(100)]
     elif name == "no-target-stress":
         kinds = ["absent_color", "absent_category", "wrong_side", "near_miss", "behind_ego",
                  "passes_out_of_view", "occluded"]
         plan = [("curbside" if i % 3 else "parking", f"nt:{kinds[i % len(kinds)]}") for i in range(42)]
     else:
         raise ValueError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
-    suite_seed = {"smoke": 1, "core": 2, "goal-reach": 3, "no-target-stress": 4}[name]
+    suite_seed = {"smoke": 1, "core": 2, "goal-reach": 3, "no-target-stress": 4, "parking-reach": 5}[name]
     for i, (fam, typ) in enumerate(plan):
         rng = np.random.default_rng([suite_seed, i])
         sid = f"{name}-{i:03d}"
