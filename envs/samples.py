@@ -74,6 +74,8 @@ def generator_fingerprint() -> str:
         h.update(f.relative_to(root).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:12]
+
+
 SAMPLE_TYPES = ("no-target", "single-target", "multi-target")
 DEFAULT_MIX = {"no-target": 0.34, "single-target": 0.44, "multi-target": 0.22}  # ~2/3 with targets
 FAMILY_MIX = {"curbside": 0.7, "parking": 0.3}

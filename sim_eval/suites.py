@@ -228,6 +228,11 @@ def _draw(builder, rng, tries: int = 60):
     raise RuntimeError("could not draw a scenario")
 
 
+def _reach(i: int) -> str:
+    """Episode i's target distance, cycling over 15-60 m in ten steps."""
+    return f"reach:{15 + 45 * (i % 10) / 9:.1f}"
+
+
 def build_suite(name: str) -> list[ScenarioSpec]:
     out: list[ScenarioSpec] = []
     if name == "smoke":
@@ -243,9 +248,9 @@ def build_suite(name: str) -> list[ScenarioSpec]:
             typ = "no-target" if r < 3 else ("single-target" if r < 8 else "multi-target")
             plan.append((fam, typ))
     elif name == "goal-reach":
-        plan = [("curbside" if i % 3 else "parking", f"reach:{15 + 45 * (i % 10) / 9:.1f}") for i in range(40)]
+        plan = [("curbside" if i % 3 else "parking", _reach(i)) for i in range(40)]
     elif name == "parking-reach":     # the parking lot alone: bays across the aisle and targets along it
-        plan = [("parking", f"reach:{15 + 45 * (i % 10) / 9:.1f}") for i in range(100)]
+        plan = [("parking", _reach(i)) for i in range(100)]
     elif name == "no-target-stress":
         kinds = ["absent_color", "absent_category", "wrong_side", "near_miss", "behind_ego",
                  "passes_out_of_view", "occluded"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.fastrng import pick
 from envs.instructions import Descriptor, render_instruction
 from envs.vocab import CATEGORIES, COLORS, RELATIONS, SIDES
 
@@ -25,10 +26,10 @@ def probe_instructions(n: int, phrasing: str, rng: np.random.Generator) -> list[
     side in 50% of them; "none" when absent)."""
     out = []
     for _ in range(n):
-        slots = {"category": CATEGORIES[int(rng.integers(len(CATEGORIES)))],
-                 "color": COLORS[int(rng.integers(len(COLORS)))] if rng.random() < 0.6 else "none",
-                 "side": SIDES[int(rng.integers(len(SIDES)))] if rng.random() < 0.5 else "none",
-                 "relation": RELATIONS[int(rng.integers(len(RELATIONS)))]}
+        slots = {"category": pick(rng, CATEGORIES),
+                 "color": pick(rng, COLORS) if rng.random() < 0.6 else "none",
+                 "side": pick(rng, SIDES) if rng.random() < 0.5 else "none",
+                 "relation": pick(rng, RELATIONS)}
         d = Descriptor(slots["category"], None if slots["color"] == "none" else slots["color"],
                        None if slots["side"] == "none" else slots["side"])
         family = "parking" if rng.random() < 0.5 else "curbside"
