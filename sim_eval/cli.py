@@ -124,7 +124,7 @@ def _positive(name):
 def _policy_spec(args):
     """The policy by name and options, for workers to build (sim_eval.backends)."""
     from sim_eval.backends import PolicySpec
-    return PolicySpec(args.policy, args.checkpoint, _policy_options(args))
+    return PolicySpec.of(args.policy, args.checkpoint, _policy_options(args))
 
 
 def _parallel(args) -> bool:

@@ -67,33 +67,46 @@ class Backend(Protocol):
 class PolicySpec:
     """How a worker builds its policy: `make_policy(name, checkpoint, **options)`,
     or `factory` ("package.module:callable", called with checkpoint= and the
-    options) for policies outside the registry (tests, plug-ins)."""
+    options) for a policy the worker's registry does not know by name: one
+    registered at run time in the driver (`PolicySpec.of` fills it in), tests.
+    Built-ins, entry points and `pkg.module:factory` names workers find
+    themselves."""
 
     name: str
     checkpoint: str | None = None
     options: dict = field(default_factory=dict)
     factory: str | None = None
 
+    @classmethod
+    def of(cls, name: str, checkpoint: str | None = None, options: dict | None = None) -> "PolicySpec":
+        """The spec of a policy the driver names (options checked against its declaration here)."""
+        from policies.registry import REGISTRY, PolicyError, worker_location
+        try:
+            entry = REGISTRY.entry(name)
+            opts = entry.check_options(dict(options or {}))
+            return cls(name, checkpoint, opts, worker_location(name))
+        except PolicyError as exc:
+            raise BackendError(str(exc)) from None
+
     def build(self):
         opts = dict(self.options)
         if self.factory:
-            import importlib
-            mod, _, attr = self.factory.partition(":")
-            fn = getattr(importlib.import_module(mod), attr)
-            return fn(checkpoint=self.checkpoint, **opts)
+            from policies.registry import PolicyEntry, _call_factory, import_factory
+            entry = PolicyEntry(self.name, self.factory)
+            return _call_factory(entry, import_factory(self.factory), self.checkpoint, opts)
         from policies.registry import make_policy
         return make_policy(self.name, checkpoint=self.checkpoint, **opts)
 
     def check(self) -> None:
-        """Cheap driver-side check (a known name) before any worker starts."""
-        if self.factory:
-            if ":" not in self.factory:
-                raise BackendError(f"policy factory {self.factory!r}: expected 'module:callable'")
-            return
-        from policies.registry import default_registry
-        names = default_registry().names()
-        if self.name not in names:
-            raise BackendError(f"unknown policy {self.name!r}; known: {', '.join(names)}")
+        """Cheap driver-side check (a known name, an importable factory) before any worker starts."""
+        from policies.registry import REGISTRY, PolicyError, import_factory
+        try:
+            if self.factory:
+                import_factory(self.factory)
+            else:
+                REGISTRY.entry(self.name).check_options(self.options)
+        except PolicyError as exc:
+            raise BackendError(str(exc)) from None
 
 
 def limit_threads() -> None:

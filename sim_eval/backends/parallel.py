@@ -57,7 +57,7 @@ def is_in_process(backend, workers) -> bool:
 def policy_spec(policy: PolicySpec | str, checkpoint: str | None = None, options: dict | None = None) -> PolicySpec:
     if isinstance(policy, PolicySpec):
         return policy
-    return PolicySpec(str(policy), checkpoint, dict(options or {}))
+    return PolicySpec.of(str(policy), checkpoint, dict(options or {}))
 
 
 class _Use:

@@ -1,0 +1,227 @@
+"""`RemotePolicy`: a Policy whose answers come from a protocol-1 server.
+
+Lock-step: each call waits for its answer (the simulator does not advance
+meanwhile), so scores never depend on latency. A dropped connection is
+re-opened with exponential backoff and the call re-sent (answers are
+deterministic in the observation); a call that is not answered within
+`timeout_s` fails and the connection is re-opened on the next call. Errors
+at construction (server down, refused, another protocol) are `PolicyError`
+(one line, CLI exit 2); errors during a call are `RemotePolicyError`, with a
+`reason` class, which the harness records as a `policy_error` row.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+import urllib.error
+import urllib.request
+from urllib.parse import urlsplit
+
+from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
+from websockets.sync.client import connect
+
+from policies.base import Observation, Policy, Prediction, Requirements
+from policies.registry import PolicyError
+from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation, pack,
+                                      parse_metadata, unpack)
+
+TOO_BIG = 1009   # WebSocket close code: message too big
+
+
+class RemotePolicyError(RuntimeError):
+    """A failed remote call. `reason`: timeout | connection | malformed | invalid_prediction | server_error | oversized."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(f"remote policy {reason}: {message}")
+        self.reason = reason
+
+
+class RemotePolicy(Policy):
+    """Talks protocol 1 to `url` (ws://HOST:PORT). Its name and requirements
+    are the server's (ground truth is never sent, whatever the server says)."""
+
+    def __init__(self, url: str | None = None, timeout_s: float = 30.0, connect_timeout_s: float = 10.0,
+                 retries: int = 3, backoff_s: float = 0.2, max_frame_mb: float = 64.0, batch: bool = True):
+        if not url:
+            raise PolicyError("policy 'remote' needs --policy-opt url=ws://HOST:PORT")
+        parts = urlsplit(url)
+        if parts.scheme not in ("ws", "wss") or not parts.hostname or parts.port is None:
+            raise PolicyError(f"policy 'remote': url {url!r} must look like ws://HOST:PORT")
+        self.url, self.timeout_s, self.connect_timeout_s = url, float(timeout_s), float(connect_timeout_s)
+        self.retries, self.backoff_s, self.use_batch = int(retries), float(backoff_s), bool(batch)
+        self.max_size = int(max_frame_mb * 1024 * 1024)
+        self._health_url = f"{'https' if parts.scheme == 'wss' else 'http'}://{parts.hostname}:{parts.port}/healthz"
+        self._ids = itertools.count(1)
+        self._episodes = itertools.count(0)
+        self._ws = None
+        try:
+            self._open()
+        except RemotePolicyError as exc:
+            raise PolicyError(f"policy 'remote' at {url}: {str(exc).split(': ', 1)[-1]}") from None
+
+    # -- connection ---------------------------------------------------------------------------
+    def _open(self) -> None:
+        """Connect and read the metadata handshake."""
+        try:
+            ws = connect(self.url, open_timeout=self.connect_timeout_s, compression=None, max_size=self.max_size,
+                         ping_interval=None, proxy=None, close_timeout=1)
+        except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
+            raise RemotePolicyError("connection", f"cannot connect ({type(exc).__name__}: {exc})") from None
+        try:
+            msg = unpack(ws.recv(timeout=self.connect_timeout_s))
+            name, req, batch = parse_metadata(msg)
+        except TimeoutError:
+            ws.close()
+            raise RemotePolicyError("connection", f"no metadata within {self.connect_timeout_s:g} s") from None
+        except ProtocolError as exc:
+            ws.close()
+            raise RemotePolicyError("malformed", f"handshake: {exc}") from None
+        except ConnectionClosed as exc:
+            raise RemotePolicyError("connection", f"closed during the handshake ({exc})") from None
+        self._ws = ws
+        self.name, self.server_batch = name, batch
+        self.requirements = Requirements(req.rgb, req.depth, req.road, req.resolution, ground_truth=False)
+
+    def _close(self) -> None:
+        ws, self._ws = self._ws, None
+        if ws is not None:
+            try:
+                ws.close()
+            except Exception:  # noqa: BLE001 - closing a broken socket
+                pass
+
+    def close(self) -> None:
+        self._close()
+
+    def __del__(self):  # pragma: no cover - best effort
+        try:
+            self._close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_ws"] = None
+        d["_ids"] = None
+        d["_episodes"] = None
+        return d
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)
+        self._ids, self._episodes = itertools.count(1), itertools.count(0)
+
+    def health_check(self) -> None:
+        """GET /healthz on the server's port: 200 or a one-line PolicyError."""
+        try:
+            with urllib.request.urlopen(self._health_url, timeout=self.connect_timeout_s) as r:
+                ok = r.status == 200
+        except urllib.error.HTTPError as exc:
+            ok, why = False, f"HTTP {exc.code}"
+        except (OSError, ValueError) as exc:
+            ok, why = False, f"{type(exc).__name__}: {getattr(exc, 'reason', exc)}"
+        else:
+            why = "not 200"
+        if not ok:
+            raise PolicyError(f"policy 'remote': health check {self._health_url} failed ({why})")
+
+    # -- calls ----------------------------------------------------------------------------------
+    def _call(self, message: dict) -> dict:
+        """Send one request and return the answer with its id (reconnecting on a dropped connection)."""
+        attempt = 0
+        while True:
+            try:
+                if self._ws is None:
+                    self._open()
+                self._ws.send(pack(message))
+                deadline = time.monotonic() + self.timeout_s
+                while True:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise TimeoutError
+                    reply = unpack(self._ws.recv(timeout=left))
+                    rid = reply.get("id")
+                    if reply.get("type") == "error" and rid in (message["id"], None):
+                        raise RemotePolicyError("server_error", str(reply.get("message", ""))[:500])
+                    if rid == message["id"]:
+                        return reply
+                    # an answer to an earlier call that timed out: skip it
+            except TimeoutError:
+                self._close()
+                raise RemotePolicyError("timeout", f"no answer within {self.timeout_s:g} s") from None
+            except ProtocolError as exc:
+                self._close()
+                raise RemotePolicyError("malformed", str(exc)) from None
+            except ConnectionClosed as exc:
+                self._close()
+                code = getattr(exc.sent, "code", None) or getattr(exc.rcvd, "code", None)
+                if code == TOO_BIG:
+                    raise RemotePolicyError("oversized", f"an answer exceeded max_frame_mb "
+                                            f"({self.max_size / 2**20:g} MB)") from None
+                why = f"connection closed ({exc})"
+            except RemotePolicyError as exc:
+                if exc.reason != "connection":
+                    raise
+                why = str(exc)
+            except OSError as exc:
+                self._close()
+                why = f"{type(exc).__name__}: {exc}"
+            except BaseException:            # e.g. the harness's own timeout: the socket state is unknown
+                self._close()
+                raise
+            if attempt >= self.retries:
+                raise RemotePolicyError("connection", f"{why}; gave up after {attempt} reconnects")
+            time.sleep(self.backoff_s * 2 ** attempt)
+            attempt += 1
+
+    def reset(self) -> None:
+        if self._ws is None:
+            return                           # the next call reconnects; a fresh connection has no episode state
+        try:
+            self._ws.send(pack({"type": "reset", "episode_id": f"episode-{next(self._episodes)}"}))
+        except (ConnectionClosed, OSError):
+            self._close()
+
+    def _decode(self, p, obs: Observation, server_ms, client_ms: float) -> Prediction:
+        try:
+            pred = decode_prediction(p, obs.size)
+        except ProtocolError as exc:
+            raise RemotePolicyError("malformed", str(exc)) from None
+        except InvalidPrediction as exc:
+            raise RemotePolicyError("invalid_prediction", str(exc)) from None
+        if isinstance(server_ms, (int, float)):
+            pred.meta["server_ms"] = round(float(server_ms), 3)
+        pred.meta["client_ms"] = round(client_ms, 3)
+        return pred
+
+    def _predict(self, obs: Observation) -> Prediction:
+        t = time.perf_counter()
+        reply = self._call({"type": "infer", "id": next(self._ids), "obs": encode_observation(obs)})
+        if reply.get("type") != "prediction" or "prediction" not in reply:
+            self._close()
+            raise RemotePolicyError("malformed", f"expected a prediction, got {reply.get('type')!r}")
+        timing = reply.get("server_timing") or {}
+        return self._decode(reply["prediction"], obs, timing.get("infer_ms") if isinstance(timing, dict) else None,
+                            (time.perf_counter() - t) * 1000)
+
+    def predict_batch(self, batch: list[Observation]) -> list[Prediction]:
+        if not self.use_batch or self.server_batch <= 1 or len(batch) <= 1:
+            return [self.predict(o) for o in batch]
+        out: list[Prediction] = []
+        for i in range(0, len(batch), self.server_batch):
+            chunk = batch[i:i + self.server_batch]
+            t = time.perf_counter()
+            reply = self._call({"type": "infer_batch", "id": next(self._ids),
+                                "obs": [encode_observation(o) for o in chunk]})
+            preds = reply.get("predictions")
+            if reply.get("type") not in ("prediction", "predictions") or not isinstance(preds, list) \
+                    or len(preds) != len(chunk):
+                self._close()
+                raise RemotePolicyError("malformed", f"expected {len(chunk)} predictions for a batch")
+            timing = reply.get("server_timing") or {}
+            ms = (time.perf_counter() - t) * 1000 / len(chunk)
+            server_ms = timing.get("infer_ms") if isinstance(timing, dict) else None
+            out += [self._decode(p, o, server_ms, ms) for p, o in zip(preds, chunk)]
+        return out
+
+    def describe(self) -> dict:
+        return {**super().describe(), "url": self.url, "remote": True}
