@@ -54,6 +54,7 @@ from envs.render import Renderer
 from envs.sample_layout import _clip_to_image, _Layout, _layout_placed, _signed_area2, _View
 from envs.sample_plans import _PLANNERS
 from envs.spec import CameraSpec, EgoSpec, ScenarioSpec, TargetSpec
+from sim_eval.coco_masks import encode_segmentation, mask_box
 
 SPLITS = ("train", "val", "test", "test-paraphrase")
 SPLIT_CODES = {"train": 101, "val": 102, "test": 103, "test-paraphrase": 104}
@@ -212,23 +213,20 @@ def _target_record(region, lm_view, W: int, H: int) -> dict:
         contours = [c.astype(np.float32) if len(c) >= 3 else _pixel_box(c) for c in found]
     contours.sort(key=lambda c: -cv2.contourArea(c))
     if contours:
-        pts = np.concatenate(contours).reshape(-1, 2)
-        lo, hi = np.ceil(pts.min(0)), np.floor(pts.max(0))   # pixel index range (centres are integers)
-        bbox = [int(lo[0]), int(lo[1]), int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)]
         main = cv2.approxPolyDP(contours[0], 1.0, True).reshape(-1, 2).astype(np.float64) + 0.5
         if len(main) < 3:
             main = contours[0].reshape(-1, 2).astype(np.float64) + 0.5
     else:
-        bbox, main = [0, 0, 0, 0], np.zeros((0, 2))
-    polys = [c.reshape(-1, 2).astype(np.float64) + 0.5 for c in contours]
+        main = np.zeros((0, 2))
+    visible = region.mask_visible
     return {
         "relation": region.relation,
         "landmark_id": region.landmark_id,
         "polygon": _poly_list(clockwise_from_top_left(main)),
-        "segmentation": [[v for xy in _poly_list(clockwise_from_top_left(c)) for v in xy] for c in polys],
+        "segmentation": encode_segmentation(visible),     # exact pixel set: pixel-boundary polygons or RLE
         "amodal_polygon": _poly_list(clockwise_from_top_left(amodal)),
-        "area": int(region.visible_px),
-        "bbox": bbox,
+        "area": int(np.count_nonzero(visible)),
+        "bbox": mask_box(visible),
         "world_polygon": _poly_list(region.world_polygon, 3),
         "distance_m": _r(region.distance_m, 2),
         "landmark_distance_m": _r(lm_view.distance_m, 2),
