@@ -4,6 +4,7 @@ the work is in sim_eval.dataset.
     sim-eval dataset --split train|val|test|test-paraphrase [--n N] [--seed S] --out DIR
                      [--resolution WxH] [--mix TYPE=SHARE,...] [--workers K] [--overwrite] [--quiet]
     sim-eval dataset stats DIR [--json]
+    sim-eval dataset check DIR [--decoder auto|pycocotools|sim-eval] [--json]
     sim-eval bench dataset [--n N] [--workers K] [--resolution WxH] [--json]
 """
 from __future__ import annotations
@@ -35,9 +36,11 @@ def cmd_dataset(args) -> int:
     from sim_eval import dataset
     UserError = _user_error()
     if args.action:
-        if args.action[0] != "stats" or len(args.action) != 2:
+        if args.action[0] not in ("stats", "check") or len(args.action) != 2:
             raise UserError(f"unknown dataset action {' '.join(args.action)!r}; use: sim-eval dataset stats DIR, "
-                            "or sim-eval dataset --split S --out DIR")
+                            "sim-eval dataset check DIR, or sim-eval dataset --split S --out DIR")
+        if args.action[0] == "check":
+            return cmd_dataset_check(args.action[1], args.decoder, args.json)
         try:
             st = dataset.dataset_stats(args.action[1])
         except dataset.DatasetError as exc:
@@ -52,6 +55,22 @@ def cmd_dataset(args) -> int:
     except dataset.DatasetError as exc:
         raise UserError(str(exc)) from None
     return print_export_summary(args, summary)
+
+
+def cmd_dataset_check(root: str, decoder: str, as_json: bool) -> int:
+    """`sim-eval dataset check DIR`: one line per problem, then a summary; exit 0 if clean, else 2."""
+    from sim_eval.coco_check import CheckError, check_export
+    try:
+        res = check_export(root, decoder=decoder)
+    except CheckError as exc:
+        raise _user_error()(str(exc)) from None
+    if as_json:
+        print(json.dumps(res.to_dict()))
+    else:
+        for line in res.problems:
+            print(line)
+        print(("ok: " if res.ok else "FAILED: ") + res.summary())
+    return 0 if res.ok else 2
 
 
 def require_export_args(args) -> None:
@@ -69,18 +88,26 @@ def print_export_summary(args, summary: dict) -> int:
         print(json.dumps(summary))
     elif not args.quiet:
         types = ", ".join(f"{k}: {v}" for k, v in summary["types"].items())
+        check = summary.get("check") or {}
+        checked = (f"; COCO annotations checked against the gt PNGs ({check['ms_per_sample']:.1f} ms/sample)"
+                   if check else "")
         print(f"wrote {summary['n']} {summary['split']} samples ({types}) to {summary['out']} "
-              f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s)")
+              f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s){checked}")
     return 0
 
 
 def add_dataset_parser(sub) -> argparse.ArgumentParser:
     """Register `dataset` on the CLI's subparsers."""
     from envs.samples import SPLITS
-    d = sub.add_parser("dataset", help="export the GRiN-Sim benchmark (or: dataset stats DIR)",
+    d = sub.add_parser("dataset", help="export the GRiN-Sim benchmark (or: dataset stats|check DIR)",
                        description="Export a GRiN-Sim split: images, depth and road maps, COCO-style "
-                                   "annotations. `sim-eval dataset stats DIR` prints its statistics.")
-    d.add_argument("action", nargs="*", metavar="stats DIR", help="print the statistics of an exported directory")
+                                   "annotations. `sim-eval dataset stats DIR` prints its statistics; "
+                                   "`sim-eval dataset check DIR` decodes every COCO annotation and compares "
+                                   "it with the gt PNG (exit 0 when exact, 2 otherwise).")
+    d.add_argument("action", nargs="*", metavar="stats|check DIR",
+                   help="print the statistics of an exported directory, or check its COCO annotations")
+    d.add_argument("--decoder", choices=["auto", "pycocotools", "sim-eval"], default="auto",
+                   help="check: who decodes the segmentations (auto: pycocotools if installed, else sim-eval's)")
     d.add_argument("--split", choices=SPLITS, default=None)
     d.add_argument("--n", type=_int("--n", 1), default=None,
                    help="samples (default: GRiN-Drive's size: train 14973, val 1413, test 758)")

@@ -209,13 +209,17 @@ def decode_polygons(polys: list[list[float]], h: int, w: int) -> np.ndarray:
     out = np.zeros((h, w), dtype=bool)
     for flat in polys:
         p = np.asarray(flat, dtype=np.float64).reshape(-1, 2)
-        if len(p) < 3:
+        if len(p) < 3 or not np.isfinite(p).all():
             continue
-        out |= _fill_even_odd(p, h, w)
+        lo = np.clip(np.floor(p.min(axis=0)).astype(np.int64), 0, [w, h])     # the polygon's window
+        hi = np.clip(np.ceil(p.max(axis=0)).astype(np.int64), 0, [w, h])
+        if (hi > lo).all():
+            out[lo[1]:hi[1], lo[0]:hi[0]] |= _fill_even_odd(p - lo, hi[1] - lo[1], hi[0] - lo[0])
     return out
 
 
 def _fill_even_odd(p: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Pixels of an h x w grid whose centres are inside polygon p (even-odd)."""
     a, b = p, np.roll(p, -1, axis=0)
     ya, yb = a[:, 1], b[:, 1]
     lo, hi = np.minimum(ya, yb), np.maximum(ya, yb)

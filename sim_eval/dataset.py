@@ -30,12 +30,26 @@ byte-identical files, whatever the number of workers)::
         the same scene closed-loop)
     annotations: one per target region (none for no-target samples):
         id, image_id, category_id 1, iscrowd 0, relation, landmark_id,
-        polygon [[x, y], ...]  the visible region's outline (largest part, simplified to 1 px),
-                               clockwise on screen from the top-left vertex
-        segmentation           COCO polygons of every visible part ([[x1, y1, x2, y2, ...], ...])
-        amodal_polygon         the whole region projected and clipped to the image
-        area (visible pixels), bbox [x, y, w, h], world_polygon (m, ground), distance_m
-        (camera to region centre), landmark_distance_m
+        segmentation    the region's visible pixel set, exactly as COCO tools read it
+                        (pycocotools' annToMask gives back these pixels of gt_file):
+                        - no hole: COCO polygons [[x1, y1, x2, y2, ...], ...], one per
+                          4-connected piece, traced along pixel boundaries (integer corners;
+                          pixel (col c, row r) is the square [c, c+1] x [r, r+1]), clockwise
+                          on screen from the top-left corner, largest piece first;
+                        - with a hole (COCO unions an annotation's polygons, so they cannot
+                          cut one): compressed COCO RLE {size: [H, W], counts: "..."},
+                          column-major runs as pycocotools.mask.encode writes them
+        area            that set's pixel count; bbox [x, y, w, h] its box (COCO: top-left
+                        corner of the first column and row, width and height in pixels)
+                        The union of an image's segmentations is its gt_file exactly (the
+                        export checks itself; `sim-eval dataset check DIR` re-checks with
+                        pycocotools). Decoding without pycocotools: sim_eval.coco_masks.
+        polygon [[x, y], ...]  sim-eval's outline of the largest visible part, through the
+                               centres of its boundary pixels, simplified to 1 px (a shape
+                               summary, not the pixel set), clockwise from the top-left vertex
+        amodal_polygon         geometry, not a pixel set: the whole region projected and
+                               clipped to the image (float vertices, occlusion ignored)
+        world_polygon (m, ground), distance_m (camera to region centre), landmark_distance_m
 
     landmark table rows: id, category, color, side, place (lane | curb | sidewalk | bay),
         x, y, heading (world), distance_m, box2d [x0, y0, x1, y1] clipped to the image (or
@@ -65,7 +79,8 @@ from envs.samples import (DEFAULT_SIZES, FAMILY_MIX, SPLIT_PHRASING, SPLITS, Sam
 from envs.spec import CameraSpec
 
 FORMAT = "grin-sim"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2          # 2: exact COCO segmentation (pixel-boundary polygons / RLE)
+READABLE_VERSIONS = (1, 2)  # the loader reads PNG masks and polygons, unchanged since 1
 ANNOTATIONS = "annotations.json"
 DEFAULT_RESOLUTION = (640, 360)
 SUBDIRS = {"image": "images", "depth": "depth", "road": "road", "gt_mask": "gt"}
@@ -289,10 +304,14 @@ def _export_info(split: str, n: int, seed: int, start: int, camera, mix, family_
             "description": "GRiN-Sim: simulated GRiN-Drive-style GRNR benchmark (sim-eval)"}
 
 
-def _publish(tmp: Path, out: Path, records: list[dict], info: dict) -> None:
-    """Write the annotations and README into `tmp`, then swap it in as `out`."""
-    (tmp / ANNOTATIONS).write_text(_dumps(to_coco(records, info)))
+def _publish(tmp: Path, out: Path, records: list[dict], info: dict) -> dict:
+    """Write the annotations and README into `tmp`, check them against the gt
+    PNGs (sim-eval's own COCO decoder), then swap `tmp` in as `out`. Returns
+    the check's figures; a failed check raises and leaves `out` untouched."""
+    text = _dumps(to_coco(records, info))
+    (tmp / ANNOTATIONS).write_text(text)
     (tmp / "README.md").write_text(_readme(info))
+    check = _self_check(tmp, json.loads(text))
     if out.exists():
         old = out.absolute().parent / f".{out.name}.old-{os.getpid()}"
         os.rename(out, old)
@@ -300,14 +319,25 @@ def _publish(tmp: Path, out: Path, records: list[dict], info: dict) -> None:
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.rename(tmp, out)
+    return check
 
 
-def _export_summary(out: Path, split: str, n: int, seed: int, camera, records: list[dict], t0: float) -> dict:
+def _self_check(root: Path, coco: dict) -> dict:
+    """Every annotation decoded (numpy only) and compared with its gt PNG."""
+    from sim_eval.coco_check import check_export
+    res = check_export(root, decoder="sim-eval", coco=coco)
+    if not res.ok:
+        raise DatasetError(f"export self-check failed, {len(res.problems)} problem(s); first: {res.problems[0]}")
+    return {"problems": 0, "annotations": res.annotations, "ms_per_sample": round(res.ms_per_image, 3)}
+
+
+def _export_summary(out: Path, split: str, n: int, seed: int, camera, records: list[dict], t0: float,
+                    check: dict | None = None) -> dict:
     seconds = time.perf_counter() - t0
     types = Counter(r["type"] for r in records)
     return {"out": str(out), "split": split, "n": n, "seed": int(seed), "width": camera.width,
             "height": camera.height, "types": dict(sorted(types.items())), "seconds": round(seconds, 3),
-            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None}
+            "samples_per_s": round(n / seconds, 1) if seconds > 0 else None, "check": check}
 
 
 def export_dataset(out: str | Path, split: str, n: int | None = None, seed: int = 0, resolution=None,
@@ -335,11 +365,11 @@ def export_dataset(out: str | Path, split: str, n: int | None = None, seed: int 
             from tqdm import tqdm
             it = tqdm(it, total=n, desc=f"dataset {split}", unit="sample", dynamic_ncols=True)
         records = list(it)
-        _publish(tmp, out, records, _export_info(split, n, seed, start, camera, mix, family_mix))
+        check = _publish(tmp, out, records, _export_info(split, n, seed, start, camera, mix, family_mix))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return _export_summary(out, split, n, seed, camera, records, t0)
+    return _export_summary(out, split, n, seed, camera, records, t0, check)
 
 
 # ---------------------------------------------------------------------------
@@ -396,7 +426,7 @@ class GrinSimDataset:
         except ValueError as exc:
             raise DatasetError(f"{path}: not valid JSON ({exc})") from None
         info = coco.get("info", {})
-        if info.get("format") != FORMAT or info.get("format_version") != FORMAT_VERSION:
+        if info.get("format") != FORMAT or info.get("format_version") not in READABLE_VERSIONS:
             raise DatasetError(f"{path}: format {info.get('format')!r} v{info.get('format_version')!r}; "
                                f"expected {FORMAT!r} v{FORMAT_VERSION}")
         self.fields = tuple(fields)

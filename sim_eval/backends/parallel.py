@@ -288,8 +288,8 @@ def export_dataset_parallel(out, split: str, n: int | None = None, seed: int = 0
                 bar.update(1)
             bar.close()
             recs = [records[i] for i in range(n)]
-            ds._publish(tmp, out, recs, ds._export_info(split, n, seed, 0, camera, mix, family_mix))
+            check = ds._publish(tmp, out, recs, ds._export_info(split, n, seed, 0, camera, mix, family_mix))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    return ds._export_summary(out, split, n, seed, camera, recs, t0)
+    return ds._export_summary(out, split, n, seed, camera, recs, t0, check)
