@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable, Iterable, Iterator
@@ -64,7 +65,8 @@ DEFAULT_SIZES = {"train": 14973, "val": 1413, "test": 758, "test-paraphrase": 75
 
 @lru_cache(maxsize=1)
 def generator_fingerprint() -> str:
-    """A hash of the generator's source (every module of `envs`): caches of
+    """A hash of the generator's source (every module of `envs`, and the COCO
+    mask encoder sim_eval.coco_masks that writes the records): caches of
     generated samples (training stores) are keyed by it, so that editing the
     generator never silently reuses samples drawn by an older version."""
     import hashlib
@@ -74,6 +76,7 @@ def generator_fingerprint() -> str:
     for f in sorted(root.rglob("*.py")):
         h.update(f.relative_to(root).as_posix().encode())
         h.update(f.read_bytes())
+    h.update(Path(sys.modules[encode_segmentation.__module__].__file__).read_bytes())  # writes `segmentation`
     return h.hexdigest()[:12]
 
 

@@ -164,7 +164,9 @@ def _check_image(root: Path, im: dict, anns: list[dict], decode, problems: list[
     for a in anns:
         what = f"{tag} annotation {a.get('id')}"
         try:
-            m = decode(a, h, w)
+            m = np.asarray(decode(a, h, w), dtype=bool)
+            if m.shape != (h, w):
+                raise ValueError(f"it is {m.shape[1] if m.ndim > 1 else '?'}x{m.shape[0]}, the image {w}x{h}")
         except Exception as exc:
             problems.append(f"{what}: segmentation does not decode ({type(exc).__name__}: {exc})")
             continue
