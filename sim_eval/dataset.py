@@ -39,8 +39,8 @@ byte-identical files, whatever the number of workers)::
                         - with a hole (COCO unions an annotation's polygons, so they cannot
                           cut one): compressed COCO RLE {size: [H, W], counts: "..."},
                           column-major runs as pycocotools.mask.encode writes them
-        area            that set's pixel count; bbox [x, y, w, h] its box (COCO: top-left
-                        corner of the first column and row, width and height in pixels)
+        area            that set's pixel count; bbox [x, y, w, h] its box (COCO: x, y the
+                        first column and row of the set, w, h its width and height in pixels)
                         The union of an image's segmentations is its gt_file exactly (the
                         export checks itself; `sim-eval dataset check DIR` re-checks with
                         pycocotools). Decoding without pycocotools: sim_eval.coco_masks.
@@ -262,7 +262,9 @@ def _readme(info: dict) -> str:
             f"{info['n']} samples, seed {info['seed']}, {info['width']}x{info['height']}, phrasing "
             f"{info['phrasing']}; made by `sim-eval dataset` (format {FORMAT} v{FORMAT_VERSION}).\n\n")
     body = "Exported directory" + (__doc__ or "").split("Exported directory", 1)[1]
-    return head + body.replace("::\n", ":\n") + "\nRead it with `sim_eval.dataset.load_dataset(DIR)`.\n"
+    tail = ("\nRead it with `sim_eval.dataset.load_dataset(DIR)` (masks from the PNGs) or any COCO reader "
+            "(`pycocotools.coco.COCO('DIR/annotations.json')`); `sim-eval dataset check DIR` checks that they agree.\n")
+    return head + body.replace("::\n", ":\n") + tail
 
 
 # ---------------------------------------------------------------------------

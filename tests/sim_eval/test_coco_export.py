@@ -327,3 +327,22 @@ def test_export_self_check_is_fast(exports):
     res = check_export(exports[("val", None)], decoder="sim-eval")
     assert res.ok and res.annotations >= 3 and res.min_iou == 1.0 and res.max_bbox_diff_px == 0.0
     assert res.ms_per_image < 50     # a few ms on a slow machine; generation costs far more
+
+
+def test_export_readme_says_which_field_is_a_pixel_set(exports):
+    text = (exports[("val", None)] / "README.md").read_text()
+    assert "(format grin-sim v2)" in text
+    assert "traced along pixel boundaries" in text and "compressed COCO RLE" in text
+    assert "amodal_polygon         geometry, not a pixel set" in text and "not the pixel set" in text
+    assert "sim-eval dataset check DIR" in text
+
+
+def test_loader_reads_v1_and_v2_exports_and_refuses_others(exports, tmp_path):
+    for version, ok in ((1, True), (2, True), (3, False)):
+        dst = tmp_path / f"v{version}"
+        _corrupt(exports[("val", None)], dst, lambda c, d: c["info"].update(format_version=version))
+        if ok:
+            assert len(D.load_dataset(dst, fields=("gt_mask",))) == 6
+        else:
+            with pytest.raises(D.DatasetError, match="v3"):
+                D.load_dataset(dst)
