@@ -62,6 +62,7 @@ class PolicyServer:
         self.port: int | None = None
         self.calls = 0
         self.batches = 0
+        self.clients = 0
         self._model = futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-eval-policy")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
@@ -77,6 +78,7 @@ class PolicyServer:
 
     async def _handler(self, ws) -> None:
         await ws.send(pack(metadata(self.policy.name, self.policy.requirements, self.cfg.max_batch)))
+        self.clients += 1
         try:
             async for frame in ws:
                 try:
@@ -87,6 +89,8 @@ class PolicyServer:
                 asyncio.ensure_future(self._answer(ws, msg))   # answers may overlap: ids pair them
         except ConnectionClosed:
             pass
+        finally:
+            self.clients -= 1
 
     async def _answer(self, ws, msg: dict) -> None:
         kind, mid = msg.get("type"), msg.get("id")
@@ -134,7 +138,9 @@ class PolicyServer:
     async def _batcher(self) -> None:
         while True:
             items = [await self._queue.get()]
-            deadline = time.monotonic() + self.cfg.max_wait_ms / 1000.0
+            # wait for company only when another client could send some (a lone client is lock-step)
+            wait = self.cfg.max_wait_ms / 1000.0 if self.clients > 1 else 0.0
+            deadline = time.monotonic() + wait
             while len(items) < self.cfg.max_batch:
                 left = deadline - time.monotonic()
                 try:
