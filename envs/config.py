@@ -15,6 +15,8 @@ from typing import Any, Mapping, TypeVar, get_args, get_origin, get_type_hints
 
 T = TypeVar("T")
 
+MAX_MAGNITUDE = 1e12   # no number in a config is larger in size: 1e308 is a typo or an attack, not a setting
+
 
 class ConfigError(ValueError):
     """A bad configuration value. `path` is like `scenarios[3].landmarks[1].color`."""
@@ -95,9 +97,11 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
+            if isinstance(value, float) and value.is_integer() and abs(value) <= MAX_MAGNITUDE:
                 return int(value)
             raise ConfigError(path, f"expected an integer, got {value!r}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise ConfigError(path, f"{value!r} is out of range; allowed: -{MAX_MAGNITUDE:g} to {MAX_MAGNITUDE:g}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -105,6 +109,8 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
         value = float(value)
         if not math.isfinite(value):
             raise ConfigError(path, f"expected a finite number, got {value!r}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise ConfigError(path, f"{value:g} is out of range; allowed: -{MAX_MAGNITUDE:g} to {MAX_MAGNITUDE:g}")
         return value
     if tp is str:
         if not isinstance(value, str):

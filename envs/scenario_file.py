@@ -25,6 +25,7 @@ import yaml
 
 from envs.config import ConfigError, at, from_dict
 from envs.families import FAMILY_MODULES, family_module
+from envs.safeload import LimitedLoader, LimitError, check_yaml_events, check_yaml_nodes, safe_json
 from envs.spec import GenerateSpec, ScenarioSpec
 
 TOP_LEVEL_KEYS = ("scenarios", "generate")
@@ -62,12 +63,18 @@ def _sourced(exc: ConfigError, source: str) -> ConfigError:
 
 # ------------------------------------------------------------------ parsing
 
-class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
-    """Safe YAML loader; duplicate keys are found on the node tree first."""
+class _Loader(LimitedLoader):
+    """Safe YAML loader (alias, depth and size limits; YAML 1.2 floats);
+    duplicate keys are found on the node tree first."""
 
 
-def _yaml_duplicate(node: yaml.Node, path: str) -> tuple[str, str] | None:
-    """(field path, message) of the first duplicate mapping key under `node`."""
+def _yaml_duplicate(node: yaml.Node, path: str, seen_nodes: set | None = None) -> tuple[str, str] | None:
+    """(field path, message) of the first duplicate mapping key under `node`
+    (a node reached again through an alias is checked once)."""
+    seen_nodes = set() if seen_nodes is None else seen_nodes
+    if id(node) in seen_nodes:
+        return None
+    seen_nodes.add(id(node))
     if isinstance(node, yaml.MappingNode):
         seen: dict[tuple[str, str], int] = {}
         for key, value in node.value:
@@ -79,25 +86,35 @@ def _yaml_duplicate(node: yaml.Node, path: str) -> tuple[str, str] | None:
                             f"duplicate key {key.value!r} (lines {seen[ident]} and {line}); "
                             "each key may appear once")
                 seen[ident] = line
-                found = _yaml_duplicate(value, at(path, key.value))
+                found = _yaml_duplicate(value, at(path, key.value), seen_nodes)
             else:
-                found = _yaml_duplicate(value, path)
+                found = _yaml_duplicate(value, path, seen_nodes)
             if found:
                 return found
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
-            found = _yaml_duplicate(item, f"{path}[{i}]")
+            found = _yaml_duplicate(item, f"{path}[{i}]", seen_nodes)
             if found:
                 return found
     return None
 
 
 def _parse_yaml(text: str, source: str) -> Any:
+    try:
+        check_yaml_events(text)
+    except LimitError as exc:
+        raise _error("", f"refused: {exc}", source) from None
+    except yaml.YAMLError:
+        pass                     # reported with its position below
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
         if node is None:
             return None
+        try:
+            check_yaml_nodes(node)
+        except LimitError as exc:
+            raise _error("", f"refused: {exc}", source) from None
         dup = _yaml_duplicate(node, "")
         if dup:
             raise _error(dup[0], dup[1], source)
@@ -151,7 +168,9 @@ def _json_duplicate(data: Any, path: str) -> str | None:
 
 def _parse_json(text: str, source: str) -> Any:
     try:
-        data = json.loads(text, object_pairs_hook=_json_object)
+        data = safe_json(text, object_pairs_hook=_json_object)
+    except LimitError as exc:
+        raise _error("", f"refused: {exc}", source) from None
     except json.JSONDecodeError as exc:
         raise _error(f"line {exc.lineno}", f"JSON syntax error: {exc.msg} (column {exc.colno})", source) from None
     dup = _json_duplicate(data, "")

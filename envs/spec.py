@@ -11,6 +11,8 @@ from typing import Literal
 from envs.config import ConfigError, check_range
 from envs.vocab import CATEGORIES, COLORS, FAMILIES, PLACES, RELATIONS, SIDES
 
+MAX_GENERATE_COUNT = 10_000   # episodes of one `generate:` block (a suite is run, not stored, so keep it runnable)
+
 
 def _choice(path: str, name: str, value, allowed) -> None:
     if value is not None and value not in allowed:
@@ -135,7 +137,7 @@ class GenerateSpec:
 
     def _validate(self, path: str) -> None:
         _choice(path, "family", self.family, FAMILIES)
-        check_range(path, "count", self.count, 1, 1_000_000)
+        check_range(path, "count", self.count, 1, MAX_GENERATE_COUNT)
         allowed = ("no-target", "single-target", "multi-target")
         for key, value in self.mix.items():
             if key not in allowed:

@@ -37,6 +37,12 @@ from policies.path_tracking import closest_index, distance_along, s_curve, s_rad
 ACCEL_RANGE = 5.0              # highway-env ContinuousAction: [-5, 5] m/s^2
 STEER_RANGE = math.pi / 4      # [-pi/4, pi/4]
 
+# upper bounds of ControllerConfig values, by unit (the first matching suffix) or by name
+MAX_BY_SUFFIX = (("_mps2", 10.0), ("_mps", 40.0), ("_m2", 10_000.0), ("_m", 1000.0), ("_s", 60.0),
+                 ("_frames", 1000), ("_memory", 1000), ("_hits", 1000), ("_evidence", 100.0))
+MAX_BY_NAME = {"min_weight": 1.0, "miss_penalty": 100.0, "decay": 1.0}
+MAX_OTHER = 1e6
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -91,13 +97,19 @@ class ControllerConfig:
     stop_hold_s: float = 0.6
 
     def _validate(self, path: str) -> None:
-        """Speeds, distances and counts must be positive (evidence levels and margins may be 0)."""
+        """Speeds, distances and counts must be positive (evidence levels and margins may be 0),
+        and at most the cap of their unit (`MAX_BY_SUFFIX`, else `MAX_OTHER`): a value beyond is a typo."""
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool):
                 continue
             if not math.isfinite(v):
                 raise ConfigError(f"{path}.{f.name}" if path else f.name, f"{v!r} is not a finite number")
+            cap = MAX_BY_NAME.get(f.name) or next((c for suffix, c in MAX_BY_SUFFIX if f.name.endswith(suffix)),
+                                                  MAX_OTHER)
+            if abs(v) > cap:
+                raise ConfigError(f"{path}.{f.name}" if path else f.name,
+                                  f"{v:g} is out of range; allowed: at most {cap:g}")
             if f.name == "stop_ahead_m":      # signed: negative stops short of the region's centre
                 continue
             positive = f.name.endswith(("_mps", "_mps2", "_m", "_m2", "_s", "_frames", "_memory")) and not \

@@ -7,9 +7,7 @@ import json
 import os
 import sys
 
-
-class UserError(ValueError):
-    """An error caused by the user's input: printed as one line, exit 2."""
+from sim_eval.errors import UserError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,6 +62,17 @@ def _quiet_sdl() -> None:
         d = os.path.join(tempfile.gettempdir(), f"sim-eval-xdg-{os.getuid()}")
         os.makedirs(d, mode=0o700, exist_ok=True)
         os.environ["XDG_RUNTIME_DIR"] = d
+
+
+def _quiet_libraries() -> None:
+    """OpenCV's and matplotlib's warnings are not the user's business: errors only."""
+    import logging
+    import warnings
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    logging.getLogger("matplotlib").setLevel(logging.ERROR)
+    warnings.filterwarnings("ignore", module="matplotlib")
+    warnings.filterwarnings("ignore", module="cv2")
 
 
 def _policy(args):
@@ -121,6 +130,47 @@ def _positive(name):
     return conv
 
 
+def _number(name, lo: float, hi: float, lo_open: bool = False):
+    """A finite number in [lo, hi] (or (lo, hi]), checked by argparse before any work."""
+    def conv(text):
+        import math
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a number") from None
+        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo):
+            raise argparse.ArgumentTypeError(f"{name} {text}: allowed: {'>' if lo_open else '>='} {lo:g} "
+                                             f"and <= {hi:g}")
+        return v
+    return conv
+
+
+def _rate(name):
+    return _number(name, 0.0, 1.0)
+
+
+def _seed(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: expected a non-negative integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--seed {v}: must be a non-negative integer")
+    return v
+
+
+def _finish(args, summary: dict) -> int:
+    """Rows moved aside on resume are listed; too many failed policy calls: one line, exit 3."""
+    from sim_eval.failures import ERROR_RATE_EXIT, error_rate_exceeded
+    for why in summary.get("rejected_rows") or []:
+        print(f"sim-eval: resume: moved a bad row to results.rejected.jsonl and re-ran it: {why}", file=sys.stderr)
+    msg = error_rate_exceeded(summary, args.max_error_rate)
+    if msg:
+        print(f"sim-eval: error: {msg}", file=sys.stderr)
+        return ERROR_RATE_EXIT
+    return 0
+
+
 def _policy_spec(args):
     """The policy by name and options, for workers to build (sim_eval.backends)."""
     from sim_eval.backends import PolicySpec
@@ -130,8 +180,8 @@ def _policy_spec(args):
 def _parallel(args) -> bool:
     """Whether --backend / --workers ask for sim_eval.backends; checks them
     (Ray installed, --ray-address reachable) in one line before any work."""
-    from sim_eval.backends import check_backend
-    check_backend(args.backend, args.workers, args.ray_address)
+    from sim_eval.backends.parallel import check_backend
+    check_backend(args.backend, args.workers, args.ray_address, getattr(args, "workers_unsafe", False))
     return args.backend != "local" or (args.workers or 1) > 1
 
 
@@ -157,6 +207,10 @@ def _add_backend_args(parser, what: str = "episodes") -> None:
                         help="worker processes / Ray actors (local default 1 = in-process; ray: the cluster's free CPUs)")
     parser.add_argument("--ray-address", default=None, metavar="ADDR",
                         help="join this Ray cluster (HOST:PORT, ray://HOST:10001, auto); default: start a local Ray")
+    parser.add_argument("--workers-unsafe", action="store_true",
+                        help="allow more --workers than 4x the cores (each worker holds 150-700 MB)")
+    parser.add_argument("--max-error-rate", type=_rate("--max-error-rate"), default=0.5, metavar="R",
+                        help="exit 3 when more than this share (0-1) of the policy calls failed (default 0.5)")
 
 
 def _add_dataset_backend(sub) -> None:
@@ -225,14 +279,16 @@ def _cmd_eval(args) -> int:
         getattr(policy, "health_check", lambda: None)()   # e.g. an MLLM server: fail in one line, before any sample
         samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
                                       resolution=args.resolution)
-        summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json)
+        summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json,
+                           source={"data": args.data} if args.data else
+                           {"split": args.split, "n": args.n, "seed": args.seed, "resolution": args.resolution})
     if args.json:
         print(json.dumps(summary))
     else:
         print(format_table([(policy.name, summary)]))
         print(format_breakdown(summary))
         print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
-    return 0
+    return _finish(args, summary)
 
 
 def _cmd_run(args) -> int:
@@ -247,17 +303,19 @@ def _cmd_run(args) -> int:
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
         from sim_eval.backends import run_parallel
         summary = run_parallel(specs, _policy_spec(args), args.out, backend=args.backend, workers=args.workers,
-                               resume=args.resume, cfg=cfg, quiet=args.quiet or args.json, address=args.ray_address)
+                               resume=args.resume, cfg=cfg, quiet=args.quiet or args.json, address=args.ray_address,
+                               suite=args.suite)
     else:
         policy = _policy(args)
         getattr(policy, "health_check", lambda: None)()   # fail in one line, before any episode
-        summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json)
+        summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json,
+                            suite=args.suite)
     if args.json:
         print(json.dumps(summary))
     else:
         print(format_summary(summary))
         print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
-    return 0
+    return _finish(args, summary)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -285,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--data", default=None, help="an exported dataset directory")
     e.add_argument("--split", default=None, help="generate in memory: train|val|test|test-paraphrase")
     e.add_argument("--n", type=_positive("--n"), default=None)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=_seed, default=0)
     e.add_argument("--resolution", default=None, help="WxH for in-memory samples (default 640x360)")
     e.add_argument("--out", required=True)
     e.add_argument("--resume", action="store_true")
@@ -305,7 +363,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--resume", action="store_true", help="skip episodes already in results.jsonl")
     rn.add_argument("--ground-every", type=_positive("--ground-every"), default=2,
                     help="control steps between groundings (policy at 5 Hz)")
-    rn.add_argument("--policy-timeout", type=float, default=30.0, help="seconds per policy call")
+    rn.add_argument("--policy-timeout", type=_number("--policy-timeout", 0.0, 3600.0, lo_open=True), default=30.0,
+                    help="seconds per policy call (> 0, at most 3600)")
     rn.add_argument("--controller", action="append", metavar="KEY=VALUE",
                     help="controller setting (repeatable), e.g. commit_evidence=7; see policies/controller.py")
     rn.add_argument("--json", action="store_true")
@@ -341,11 +400,12 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
     _quiet_sdl()
+    _quiet_libraries()
     args = build_parser().parse_args(argv)
     from envs.config import ConfigError
     try:
         return int(args.fn(args) or 0)
-    except (UserError, ConfigError, ValueError, OSError, KeyError) as exc:
+    except (UserError, ConfigError, ValueError, OSError) as exc:   # a KeyError or TypeError is a bug: traceback
         msg = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
         print(f"sim-eval: error: {msg}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.evaluate import EvalSample, make_observation
+from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
 
@@ -80,7 +81,7 @@ def _checked(pred):
     """A policy must return a Prediction; anything else is a policy error."""
     from policies.base import Prediction
     if not isinstance(pred, Prediction):
-        raise TypeError(f"policy returned {type(pred).__name__}, not a Prediction")
+        raise InvalidPrediction(f"policy returned {type(pred).__name__}, not a Prediction")
     return pred
 
 
@@ -111,6 +112,9 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     trajectory = []
     outcome = None
     status, error = "ok", None
+    calls, errors_by_class = 0, {}      # policy calls made, failed ones by reason class
+    first_failure = None                # (class, message) of the first failed call
+    hard = False                        # a call raised: the episode ended there
     last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])
     t_goal = None
     step = 0
@@ -130,14 +134,24 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             obs, sx, sy = make_observation(sample, policy)
             t1 = time.perf_counter()
             timing["render_ms"] += (t1 - t0) * 1000
+            calls += 1
             try:
                 pred = _checked(_call(policy, obs, cfg.policy_timeout_s, pool))
                 if sx != 1.0 or sy != 1.0:
                     pred = pred.scaled(sx, sy)
             except Exception as exc:
                 timing["policy_ms"] += (time.perf_counter() - t1) * 1000
-                status, error = "policy_error", f"{type(exc).__name__}: {exc}"
+                cls = classify_exception(exc)
+                errors_by_class[cls] = errors_by_class.get(cls, 0) + 1
+                first_failure = first_failure or (cls, f"{type(exc).__name__}: {exc}")
+                hard = True
                 break
+            failed = meta_error(pred)       # answered (as no-target) but the call failed: counted, scored as is
+            if failed is not None:
+                errors_by_class[failed] = errors_by_class.get(failed, 0) + 1
+                meta = pred.meta or {}
+                first_failure = first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
+                                                              or failed))
             t2 = time.perf_counter()
             timing["policy_ms"] += (t2 - t1) * 1000
             fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
@@ -146,7 +160,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                            "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
                            "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
-                           "pred_polygons": row_polygons(pred.polygons)})
+                           "pred_polygons": row_polygons(pred.polygons), "error": failed})
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
             if ctrl.state.goal is not None:
@@ -191,8 +205,13 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     pos = np.array(v.position, dtype=float)
     final_d = min((float(np.hypot(*(r.center - pos))) for r in scene.regions), default=None)
     world.close()
+    error_class = None
+    if first_failure is not None and status == "ok":
+        status, (error_class, error) = "policy_error", first_failure
     row.update({
-        "status": status, "error": error, "outcome": outcome if status == "ok" else None,
+        "status": status, "error": error, "error_class": error_class,
+        "outcome": outcome if status == "ok" or (status == "policy_error" and not hard) else None,
+        "policy_calls": calls, "failed_calls": sum(errors_by_class.values()), "error_classes": errors_by_class,
         "steps": step + 1, "sim_time_s": round((step + 1) * dt, 3), "time_to_goal_s": t_goal,
         "final_distance_m": None if final_d is None else round(final_d, 3),
         "final_speed_mps": round(float(v.speed), 3), "crashed": bool(v.crashed),

@@ -18,6 +18,12 @@ def item_to_sample(item: dict) -> EvalSample:
         distance_m=item.get("distance_m"))
 
 
+def split_row_id(sample_id: str, seed: int) -> str:
+    """The row id of a generated split's sample: unique across splits and seeds
+    (a sample id names the split and index only)."""
+    return f"{sample_id}@seed{int(seed)}"
+
+
 def eval_samples(data: str | None = None, split: str | None = None, n: int | None = None, seed: int = 0,
                  resolution: str | None = None, workers: int = 1) -> tuple[Iterator[EvalSample], int]:
     """(samples, count) from `data` (a directory) or `split`/`n`/`seed`."""
@@ -27,4 +33,9 @@ def eval_samples(data: str | None = None, split: str | None = None, n: int | Non
         count = len(ds) if n is None else min(n, len(ds))
         return (item_to_sample(ds[i]) for i in range(count)), count
     ds = InMemorySplit(split, n=n, seed=seed, resolution=resolution, workers=workers)
-    return (item_to_sample(it) for it in ds), len(ds)
+    return (_with_id(item_to_sample(it), split_row_id(it["id"], seed)) for it in ds), len(ds)
+
+
+def _with_id(sample: EvalSample, rid: str) -> EvalSample:
+    sample.id = rid
+    return sample

@@ -17,8 +17,10 @@ import numpy as np
 
 from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation, Policy
+from sim_eval.failures import classify_exception, error_summary, format_errors, meta_error
 from sim_eval.metrics import summarize
-from sim_eval.runlog import RowWriter, read_rows, truncate_partial_last_line, write_json
+from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
+from sim_eval.runlog import RowWriter, write_json
 from sim_eval.scoring import failed_row, score
 
 SUMMARY_KEYS = ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", "T-acc", "confusion",
@@ -81,17 +83,22 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
         if sx != 1.0 or sy != 1.0:
             pred = pred.scaled(sx, sy)
         fields, _ = score(pred, sample.gt_mask, sample.gt_exists)
-        status, error = "ok", None
+        status, error, error_class = "ok", None, meta_error(pred)
+        if error_class is not None:     # the adapter answered no-target because its call failed
+            status = "policy_error"
+            meta = pred.meta or {}
+            error = str(meta.get("mllm_error") or meta.get("policy_error_message") or meta.get("mllm_status")
+                        or error_class)
         polys = [np.round(np.asarray(p, dtype=np.float64), 1).tolist() for p in (pred.polygons or [])]
     except Exception as exc:  # a policy that raises: scored by the documented rule, run goes on
         ms = (time.perf_counter() - t) * 1000
         fields = failed_row(sample.gt_mask, sample.gt_exists)
-        status, error = "policy_error", f"{type(exc).__name__}: {exc}"
+        status, error, error_class = "policy_error", f"{type(exc).__name__}: {exc}", classify_exception(exc)
         polys = []
         tb = traceback.format_exc(limit=3)
         fields["traceback"] = tb[-2000:]
     return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": sample.instruction,
-            "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error,
+            "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error, "error_class": error_class,
             "pred_polygons": polys, **extra, **fields}
 
 
@@ -102,6 +109,7 @@ def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
     for r in rows:
         counts[r.get("status", "ok")] = counts.get(r.get("status", "ok"), 0) + 1
     summary["status_counts"] = counts
+    summary["errors"] = error_summary(rows, closed_loop=False)
     if policy is not None:
         summary["policy"] = policy.name
         summary["reads_ground_truth"] = bool(policy.requirements.ground_truth)
@@ -112,34 +120,52 @@ def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
 
 
 def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path, resume: bool = False,
-             total: int | None = None, quiet: bool = False) -> dict:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = out / "results.jsonl"
-    if results.exists() and not resume:
-        if results.stat().st_size > 0:
-            raise ValueError(f"{results} exists; pass --resume to continue it or choose another --out")
-    truncate_partial_last_line(results)
-    done_rows, _ = read_rows(results)
-    done = {r["id"] for r in done_rows}
+             total: int | None = None, quiet: bool = False, source: dict | None = None) -> dict:
+    """Evaluate `policy` on `samples` into `out_dir` (rows, summary.json, run.json).
+
+    `source` says where the samples come from ({"split", "n", "seed",
+    "resolution"} or {"data": DIR}) for the run identity; the summary covers
+    exactly the samples given (resumed or not)."""
+    pol = policy_identity(describe_policy(policy))
+    run = open_run(out_dir, open_identity(pol, source), resume, open_run_info(pol, source, total))
     from tqdm import tqdm
+    done = set(run.done)
+    ids: list[str] = []
     bar = tqdm(total=total, disable=quiet, desc=f"eval {policy.name}", unit="sample", dynamic_ncols=True)
-    with RowWriter(results) as writer:
+    with RowWriter(run.results) as writer:
         for sample in samples:
-            bar.update(1)
+            ids.append(sample.id)
             if sample.id in done:
+                bar.update(1)
                 continue
             row = evaluate_sample(policy, sample)
             row["policy"] = policy.name
             row["reads_ground_truth"] = bool(policy.requirements.ground_truth)
-            writer.write(row)
+            writer.write(run.stamp(row))
             done.add(sample.id)
+            bar.update(1)
     bar.close()
-    rows, problems = read_rows(results)
+    return finish_open(run, ids, policy)
+
+
+def open_run_info(pol: dict, source: dict | None, total: int | None) -> dict:
+    """run.json fields the report reads (kind, policy, checkpoint, source, expected rows)."""
+    info = {"checkpoint": pol["checkpoint"], "command": "eval"}
+    if source:
+        info["source"] = ({"data": str(Path(source["data"]).resolve())} if source.get("data") else
+                          {k: source.get(k) for k in ("split", "n", "seed", "resolution")})
+    if total is not None:
+        info["expected_rows"] = int(total)
+    return info
+
+
+def finish_open(run, ids: list, policy: Policy | None = None) -> dict:
+    """summary.json of exactly the run's samples `ids`."""
+    rows = run.rows_for(ids)
     summary = summarize_rows(rows, policy)
-    if problems:
-        summary["skipped_rows"] = problems
-    write_json(out / "summary.json", summary)
+    if run.rejected:
+        summary["rejected_rows"] = run.rejected
+    write_json(run.out / "summary.json", summary)
     return summary
 
 
@@ -149,12 +175,16 @@ def _fmt(v, digits=2) -> str:
 
 def format_table(entries: list[tuple[str, dict]]) -> str:
     """A table like the paper's Table 1; methods that read ground truth are marked."""
-    head = f"{'Method':28s} {'msIoU':>7s} {'P@0.1':>7s} {'P@0.2':>7s} {'Acc':>7s} {'gIoU':>7s} {'ms/sample':>10s}"
+    head = (f"{'Method':28s} {'msIoU':>7s} {'P@0.1':>7s} {'P@0.2':>7s} {'Acc':>7s} {'gIoU':>7s} {'ms/sample':>10s} "
+            f"{'failed calls':>14s}")
     lines = [head, "-" * len(head)]
     for name, s in entries:
         label = name + (" [reads GT]" if s.get("reads_ground_truth") else "")
+        e = s.get("errors") or {}
+        failed = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
         lines.append(f"{label:28s} {_fmt(s.get('msIoU')):>7s} {_fmt(s.get('P@0.1')):>7s} {_fmt(s.get('P@0.2')):>7s} "
-                     f"{_fmt(s.get('accuracy')):>7s} {_fmt(s.get('gIoU')):>7s} {_fmt(s.get('ms_per_sample')):>10s}")
+                     f"{_fmt(s.get('accuracy')):>7s} {_fmt(s.get('gIoU')):>7s} {_fmt(s.get('ms_per_sample')):>10s} "
+                     f"{failed:>14s}")
     return "\n".join(lines)
 
 
@@ -167,6 +197,7 @@ def format_breakdown(summary: dict) -> str:
         lines.append(f"{'dist ' + b + ' m':16s} {s.get('n', 0):>5d} {_fmt(s.get('msIoU')):>7s} "
                      f"{_fmt(s.get('P@0.2')):>7s} {'':>7s}")
     lines.append(f"invalid predictions: {summary.get('invalid_predictions', 0)}; status: {summary.get('status_counts')}")
+    lines.append(format_errors(summary))
     return "\n".join(lines)
 
 

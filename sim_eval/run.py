@@ -12,20 +12,23 @@ from envs.scenario_file import load_scenario_file
 from envs.spec import GenerateSpec, ScenarioSpec
 from policies.base import Policy
 from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
+from sim_eval.failures import error_summary, format_errors
 from sim_eval.metrics import summarize
-from sim_eval.runlog import RowWriter, read_rows, truncate_partial_last_line, write_json
+from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
+from sim_eval.runlog import RowWriter, write_json
 
 REACH_BINS = (("15-30", 0.0, 30.0), ("30-45", 30.0, 45.0), ("45+", 45.0, float("inf")))
 
 
-def expand_generate(block: GenerateSpec, index: int) -> list[ScenarioSpec]:
-    """Scenarios of a `generate:` block, deterministic in its seed."""
+def expand_generate(block: GenerateSpec, index: int, limit: int | None = None) -> list[ScenarioSpec]:
+    """Scenarios of a `generate:` block, deterministic in its seed; only the
+    first `limit` are drawn (the same as the first `limit` of all of them)."""
     from sim_eval.suites import _draw, no_target_episode, target_episode
     rng_types = np.random.default_rng([block.seed, 99])
     types = list(block.mix)
     p = np.array([block.mix[t] for t in types], dtype=float)
     out = []
-    for i in range(block.count):
+    for i in range(block.count if limit is None else min(limit, block.count)):
         typ = types[int(rng_types.choice(len(types), p=p / p.sum()))]
         rng = np.random.default_rng([block.seed, index, i])
         sid = f"gen{index}-{i:04d}"
@@ -42,11 +45,11 @@ def expand_generate(block: GenerateSpec, index: int) -> list[ScenarioSpec]:
 def load_episodes(path: str | Path, episodes: int | None = None) -> list[ScenarioSpec]:
     """Every episode of a suite file (scripted, then generated); rejected whole if invalid."""
     sf = load_scenario_file(str(path))
-    specs = list(sf.scenarios)
+    specs = list(sf.scenarios)[:episodes]
     for i, block in enumerate(sf.generate):
-        specs += expand_generate(block, i)
-    if episodes is not None:
-        specs = specs[:episodes]
+        if episodes is not None and len(specs) >= episodes:
+            break
+        specs += expand_generate(block, i, None if episodes is None else episodes - len(specs))
     return specs
 
 
@@ -81,6 +84,7 @@ def summarize_episodes(rows: list[dict]) -> dict:
     s["status_counts"] = {}
     for r in rows:
         s["status_counts"][r.get("status", "ok")] = s["status_counts"].get(r.get("status", "ok"), 0) + 1
+    s["errors"] = error_summary(rows, closed_loop=True)
     frames = [{"gt_exists": f["gt_type"] != "no-target", "pred_exists": f["pred_exists"], "iou": f["iou"],
                "intersection": f["intersection"], "union": f["union"], "type": f["gt_type"],
                "distance_m": f.get("distance_m"), "ms": f.get("ms"), "invalid": f.get("invalid", 0)}
@@ -113,29 +117,30 @@ def summarize_episodes(rows: list[dict]) -> dict:
 
 
 def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, resume: bool = False,
-              cfg: LoopConfig = LoopConfig(), quiet: bool = False) -> dict:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = out / "results.jsonl"
-    if results.exists() and results.stat().st_size > 0 and not resume:
-        raise ValueError(f"{results} exists; pass --resume to continue it or choose another --out")
-    truncate_partial_last_line(results)
-    done_rows, _ = read_rows(results)
-    done = {r["id"] for r in done_rows}
+              cfg: LoopConfig = LoopConfig(), quiet: bool = False, suite: str | Path | None = None) -> dict:
+    """Run `specs` with `policy` into `out_dir` (rows, summary.json, run.json,
+    scenarios.yaml). `suite` (a shipped suite's name or a file) is recorded in
+    the run identity; the summary covers exactly `specs`."""
+    pol = policy_identity(describe_policy(policy))
+    run = open_run(out_dir, closed_identity(pol, cfg, suite_label(suite)), resume,
+                   closed_run_info(pol, specs, suite))
+    out = run.out
+    done = set(run.done)
     from sim_eval.report.runs import save_scenarios; save_scenarios(out, specs, cfg)  # noqa: E702 (for reports/replay)
     from tqdm import tqdm
     import concurrent.futures as futures
     pool = None   # the episode runner times policy calls out itself (interval timer)
-    bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True)
+    bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True,
+               initial=sum(1 for s in {sp.id for sp in specs} if s in done))
     try:
-        with RowWriter(results) as writer:
+        with RowWriter(run.results) as writer:
             for spec in specs:
-                bar.update(1)
                 if spec.id in done:
                     continue
                 row = run_episode(spec, policy, cfg, pool)
-                writer.write(row)
+                writer.write(run.stamp(row))
                 done.add(spec.id)
+                bar.update(1)                  # counts finished episodes
                 if row.get("status") == "policy_error" and pool is not None and "did not answer" in str(row.get("error")):
                     pool.shutdown(wait=False)          # a hung call keeps its thread; start afresh
                     pool = futures.ThreadPoolExecutor(max_workers=1)
@@ -144,11 +149,22 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
         bar.close()
         if pool is not None:
             pool.shutdown(wait=False)
-    rows, problems = read_rows(results)
-    summary = summarize_episodes(rows)
-    if problems:
-        summary["skipped_rows"] = problems
-    write_json(out / "summary.json", summary)
+    return finish_closed(run, [s.id for s in specs])
+
+
+def closed_run_info(pol: dict, specs: list, suite) -> dict:
+    """run.json fields the report reads, and the run's selection (its episode ids)."""
+    from sim_eval.suites import suite_path
+    return {"checkpoint": pol["checkpoint"], "suite": None if suite is None else str(suite_path(str(suite)).resolve()),
+            "episodes": len(specs), "episode_ids": [s.id for s in specs], "command": "run"}
+
+
+def finish_closed(run, ids: list) -> dict:
+    """summary.json of exactly the run's episodes `ids`."""
+    summary = summarize_episodes(run.rows_for(ids))
+    if run.rejected:
+        summary["rejected_rows"] = run.rejected
+    write_json(run.out / "summary.json", summary)
     return summary
 
 
@@ -167,6 +183,7 @@ def format_summary(s: dict) -> str:
     lines.append("outcomes: " + ", ".join(f"{k} {v}" for k, v in s["outcomes"].items() if v))
     lines.append(f"frame msIoU {_f(s['frame_msIoU'])}, frame accuracy {_f(s['frame_accuracy'])} over "
                  f"{s['frame_count']} frames; {_f(s['episodes_per_min'])} episodes/min; time split % {s['time_split']}")
+    lines.append(format_errors(s))
     gr = s.get("goal_reach_by_distance", {})
     lines.append("goal reach by distance: " + ", ".join(f"{k} m {_f(v['goal_reach_rate'])}% (n={v['n']})"
                                                         for k, v in gr.items() if v["n"]))

@@ -12,7 +12,11 @@ failure after all retries (HTTP 429/5xx, timeout, connection refused or
 dropped), a non-JSON or wrong-schema answer, an empty choice list, ... is
 answered as no-target (exist_prob 0, no polygons) and recorded in
 `Prediction.meta`; the run goes on. `health_check()` is what fails loudly,
-once, before a run.
+once, before a run. Such an answer is not a silent success: it carries
+`meta["policy_error"]` (timeout, connection, http_4xx, http_5xx, malformed,
+invalid_prediction), so the harness records the row or frame as a failed
+call (status policy_error), counts it in the summary, and a run in which
+most calls failed exits non-zero (docs/runs.md).
 
 `Prediction.meta` (copied into every open-loop row):
   mllm_status      ok | no_usable_region | not_json | bad_schema | empty_choices |
@@ -144,7 +148,8 @@ class MLLMPolicy(Policy):
             except TransportError as exc:
                 pred, _, _ = _no_target(exc.status, exc.body, [])
                 meta.update(mllm_error=exc.message, mllm_attempts=exc.attempts,
-                            mllm_latency_ms=round((time.perf_counter() - t0) * 1000, 3))
+                            mllm_latency_ms=round((time.perf_counter() - t0) * 1000, 3),
+                            policy_error=error_class(exc.status))
                 pred.meta.update(meta)
                 return pred
             body, body_text = resp.body, resp.text
@@ -162,9 +167,25 @@ class MLLMPolicy(Policy):
                     meta["mllm_cache_error"] = f"cache write failed: {exc}"
         pred, status, _ = parse_completion(body, body_text, cfg.format, W, H, cfg.coords)
         pred.meta.update(meta)
+        if status != "ok":
+            pred.meta["policy_error"] = error_class(status)
         if (W0, H0) != (W, H):
             pred = pred.scaled(W0 / W, H0 / H)
         return pred
+
+
+def error_class(status: str) -> str:
+    """The harness's reason class (sim_eval.failures) of an `mllm_status` that is not ok."""
+    if status.startswith("http_"):
+        code = status[5:]
+        return "http_5xx" if code.startswith("5") else "http_4xx"
+    if status == "timeout":
+        return "timeout"
+    if status == "connection_error":
+        return "connection"
+    if status == "no_usable_region":
+        return "invalid_prediction"
+    return "malformed"        # not_json, bad_schema, empty_choices, empty_content, bad_response
 
 
 def _cacheable(body) -> bool:

@@ -235,10 +235,13 @@ def load_sample(ref, cache: dict):
     if kind == "split":
         _, split, n, seed, resolution, index = ref
         from sim_eval.dataset import InMemorySplit
+        from sim_eval.eval_data import split_row_id
         key = ("split", split, n, seed, resolution)
         if key not in cache:
             cache[key] = InMemorySplit(split, n=n, seed=seed, resolution=resolution)
-        return item_to_sample(cache[key][index])
+        sample = item_to_sample(cache[key][index])
+        sample.id = split_row_id(sample.id, seed)      # the row id (as in-process evaluation names it)
+        return sample
     if kind == "data":
         _, root, index = ref
         from sim_eval.dataset import load_dataset
@@ -298,7 +301,8 @@ class Worker:
         self.info = {"pid": os.getpid(), "host": socket.gethostname()}
         if self.policy is not None:
             self.info.update(policy=self.policy.name,
-                             reads_ground_truth=bool(self.policy.requirements.ground_truth))
+                             reads_ground_truth=bool(self.policy.requirements.ground_truth),
+                             describe=_describe(self.policy))   # for the run identity (sim_eval.runid)
 
     def run(self, payload):
         return self.job.run(self, payload)
@@ -306,6 +310,11 @@ class Worker:
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=False)
+
+
+def _describe(policy) -> dict:
+    from sim_eval.runid import describe_policy
+    return describe_policy(policy)
 
 
 # ---------------------------------------------------------------------------

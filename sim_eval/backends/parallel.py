@@ -10,6 +10,7 @@ number of workers and the order of completion (timing fields aside).
 """
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Iterable
@@ -24,13 +25,26 @@ BACKENDS = ("local", "ray")
 # choosing a backend
 # ---------------------------------------------------------------------------
 
-def check_backend(backend: str = "local", workers: int | None = None, address: str | None = None) -> None:
-    """Cheap checks before any work: a known backend, a positive worker count,
-    Ray importable and its address reachable (one-line BackendError)."""
+WORKERS_PER_CORE = 4         # --workers cap: each worker holds 150-700 MB (a policy, a renderer, a simulator)
+
+
+def max_workers() -> int:
+    """The largest --workers allowed without --workers-unsafe: 4x this machine's cores."""
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def check_backend(backend: str = "local", workers: int | None = None, address: str | None = None,
+                  unsafe_workers: bool = False) -> None:
+    """Cheap checks before any work: a known backend, a positive worker count
+    (at most `max_workers()` unless `unsafe_workers`), Ray importable and its
+    address reachable (one-line BackendError)."""
     if backend not in BACKENDS:
         raise BackendError(f"--backend {backend!r}: allowed: {', '.join(BACKENDS)}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise BackendError(f"--workers {workers}: must be a positive integer")
+    if workers is not None and workers > max_workers() and not unsafe_workers:
+        raise BackendError(f"--workers {workers}: allowed: 1 to {max_workers()} ({WORKERS_PER_CORE}x the "
+                           f"{os.cpu_count() or 1} cores; each worker holds 150-700 MB); --workers-unsafe lifts this")
     if backend == "ray":
         from sim_eval.backends.ray_backend import check_address, import_ray
         import_ray()
@@ -75,40 +89,24 @@ class _Use:
             self.backend.close()
 
 
-def _drive(backend: Backend, job: Job, tasks: Iterable, results: Path, done: set, bar) -> None:
-    """The single writer: one row per key, in completion order."""
+def _drive(backend: Backend, job: Job, tasks: Iterable, run, done: set, bar) -> None:
+    """The single writer: one row per key, in completion order, stamped with the run's hash."""
     from sim_eval.runlog import RowWriter
-    with RowWriter(results) as writer:
+    with RowWriter(run.results) as writer:
         for key, row in backend.map_unordered(job, tasks):
             if key in done:
                 continue
-            writer.write(row)
+            writer.write(run.stamp(row))
             done.add(key)
             bar.update(1)
             if isinstance(row, dict):
                 bar.set_postfix_str(str(row.get("outcome") or row.get("status")))
 
 
-def _prepare(out_dir, resume: bool) -> tuple[Path, Path, set]:
-    from sim_eval.runlog import read_rows, truncate_partial_last_line
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = out / "results.jsonl"
-    if results.exists() and results.stat().st_size > 0 and not resume:
-        raise ValueError(f"{results} exists; pass --resume to continue it or choose another --out")
-    truncate_partial_last_line(results)
-    done_rows, _ = read_rows(results)
-    return out, results, {r["id"] for r in done_rows}
-
-
-def _ordered_rows(results: Path, keys: list) -> tuple[list[dict], list[str]]:
-    from sim_eval.runlog import read_rows
-    rows, problems = read_rows(results)
-    order: dict = {}
-    for i, k in enumerate(keys):
-        order.setdefault(k, i)
-    rows.sort(key=lambda r: order.get(r["id"], len(order)))     # stable: unknown ids keep file order, last
-    return rows, problems
+def _policy_identity(be, spec: PolicySpec) -> dict:
+    """The run identity's policy fields, from how the workers' policy describes itself."""
+    from sim_eval.runid import policy_identity
+    return policy_identity(be.info.get("describe"), be.info.get("policy", spec.name), spec.checkpoint)
 
 
 # ---------------------------------------------------------------------------
@@ -134,46 +132,45 @@ def expected_episode_length(spec) -> float:
 def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | Backend = "local",
                  workers: int | None = None, resume: bool = False, cfg=None, quiet: bool = False,
                  address: str | None = None, retries: int = DEFAULT_RETRIES, checkpoint: str | None = None,
-                 options: dict | None = None) -> dict:
-    """`run_suite` on a backend: same rows (timing aside) and summary.
+                 options: dict | None = None, suite=None) -> dict:
+    """`run_suite` on a backend: same rows (timing aside), summary and run.json.
 
     `policy` is a registry name (with `checkpoint`, `options`) or a PolicySpec;
     each worker builds it once. `backend` "local" with one worker is the
     in-process `run_suite` itself."""
     from sim_eval.closed_loop import LoopConfig
-    from sim_eval.run import run_suite, summarize_episodes
-    from sim_eval.runlog import write_json
+    from sim_eval.run import closed_run_info, finish_closed, run_suite
+    from sim_eval.runid import closed_identity, open_run, precheck_out, suite_label
     cfg = cfg or LoopConfig()
     spec = policy_spec(policy, checkpoint, options)
     spec.check()
     if is_in_process(backend, workers):
-        return run_suite(specs, spec.build(), out_dir, resume=resume, cfg=cfg, quiet=quiet)
+        return run_suite(specs, spec.build(), out_dir, resume=resume, cfg=cfg, quiet=quiet, suite=suite)
     if isinstance(backend, str):
         check_backend(backend, workers, address)
-    out, results, done = _prepare(out_dir, resume)
-    from sim_eval.report.runs import save_scenarios
-    save_scenarios(out, specs, cfg)
+    precheck_out(out_dir, resume)
     job = EpisodeJob(spec, cfg)
-    # longest first (the classic LPT rule): the run does not end on one long episode while the other
-    # workers idle. Rows are put back in suite order at the end, so the order never shows.
-    todo = sorted((s for s in specs if s.id not in done), key=expected_episode_length, reverse=True)
-    tasks = ((s.id, s) for s in todo)
     from tqdm import tqdm
     with _Use(backend, workers, address, retries) as be:
         be.start(job)
+        pol = _policy_identity(be, spec)
+        run = open_run(out_dir, closed_identity(pol, cfg, suite_label(suite)), resume,
+                       closed_run_info(pol, specs, suite))
+        done = set(run.done)
+        from sim_eval.report.runs import save_scenarios
+        save_scenarios(run.out, specs, cfg)
+        # longest first (the classic LPT rule): the run does not end on one long episode while the other
+        # workers idle. Rows are put back in suite order at the end, so the order never shows.
+        todo = sorted((s for s in specs if s.id not in done), key=expected_episode_length, reverse=True)
+        tasks = ((s.id, s) for s in todo)
         bar = tqdm(total=len(specs), initial=sum(1 for s in specs if s.id in done), disable=quiet,
                    desc=f"run {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="ep",
                    dynamic_ncols=True)
         try:
-            _drive(be, job, tasks, results, done, bar)
+            _drive(be, job, tasks, run, done, bar)
         finally:
             bar.close()
-    rows, problems = _ordered_rows(results, [s.id for s in specs])
-    summary = summarize_episodes(rows)
-    if problems:
-        summary["skipped_rows"] = problems
-    write_json(out / "summary.json", summary)
-    return summary
+    return finish_closed(run, [s.id for s in specs])
 
 
 # ---------------------------------------------------------------------------
@@ -199,9 +196,10 @@ def sample_tasks(data: str | None = None, split: str | None = None, n: int | Non
             return keys, ((keys[i], ("sample", item_to_sample(ds[i]))) for i in range(count)), count
         return keys, ((keys[i], ("data", root, i)) for i in range(count)), count
     from sim_eval.dataset import InMemorySplit
+    from sim_eval.eval_data import split_row_id
     probe = InMemorySplit(split, n=n, seed=seed, resolution=resolution)   # validates split, n, resolution
     count = len(probe)
-    keys = [f"{split}-{i:06d}" for i in range(count)]       # envs.samples' sample ids
+    keys = [split_row_id(f"{split}-{i:06d}", seed) for i in range(count)]   # envs.samples' ids, with the seed
     return keys, ((keys[i], ("split", split, count, int(seed), resolution, i)) for i in range(count)), count
 
 
@@ -210,37 +208,37 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
                       backend: str | Backend = "local", workers: int | None = None, resume: bool = False,
                       quiet: bool = False, address: str | None = None, retries: int = DEFAULT_RETRIES,
                       checkpoint: str | None = None, options: dict | None = None) -> dict:
-    """`evaluate` on a backend: same rows (timing aside) and summary."""
-    from sim_eval.evaluate import evaluate, summarize_rows
-    from sim_eval.runlog import write_json
+    """`evaluate` on a backend: same rows (timing aside), summary and run.json."""
+    from sim_eval.evaluate import evaluate, finish_open, open_run_info
+    from sim_eval.runid import check_seed, open_identity, open_run, precheck_out
+    check_seed(seed)
     spec = policy_spec(policy, checkpoint, options)
     spec.check()
+    source = {"data": data} if data is not None else {"split": split, "n": n, "seed": seed, "resolution": resolution}
     if is_in_process(backend, workers):
         from sim_eval.eval_data import eval_samples
         pol = spec.build()
         samples, total = eval_samples(data=data, split=split, n=n, seed=seed, resolution=resolution)
-        return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet)
+        return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet, source=source)
     if isinstance(backend, str):
         check_backend(backend, workers, address)
+    precheck_out(out_dir, resume)
     with _Use(backend, workers, address, retries) as be:
         keys, tasks, count = sample_tasks(data, split, n, seed, resolution, ship=not be.shared_filesystem)
-        out, results, done = _prepare(out_dir, resume)
         job = SampleJob(spec)
         be.start(job)
+        pol = _policy_identity(be, spec)
+        run = open_run(out_dir, open_identity(pol, source), resume, open_run_info(pol, source, count))
+        done = set(run.done)
         from tqdm import tqdm
         bar = tqdm(total=count, initial=sum(1 for k in keys if k in done), disable=quiet,
                    desc=f"eval {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="sample",
                    dynamic_ncols=True)
         try:
-            _drive(be, job, ((k, p) for k, p in tasks if k not in done), results, done, bar)
+            _drive(be, job, ((k, p) for k, p in tasks if k not in done), run, done, bar)
         finally:
             bar.close()
-    rows, problems = _ordered_rows(results, keys)
-    summary = summarize_rows(rows)
-    if problems:
-        summary["skipped_rows"] = problems
-    write_json(out / "summary.json", summary)
-    return summary
+    return finish_open(run, keys)
 
 
 # ---------------------------------------------------------------------------

@@ -222,12 +222,13 @@ class SampleSource:
             if sample_id not in self._index:
                 raise KeyError(f"sample {sample_id} is not in {self.source['data']}")
             return ds[self._index[sample_id]]
+        base = str(sample_id).split("@", 1)[0]     # row ids of generated splits: SAMPLE_ID@seedK
         try:
-            i = int(str(sample_id).rsplit("-", 1)[1])
+            i = int(base.rsplit("-", 1)[1])
         except (IndexError, ValueError):
             raise KeyError(f"sample id {sample_id!r} does not name an index of split {self.source['split']}") from None
         item = ds[i]
-        if item["id"] != sample_id:
+        if item["id"] != base:
             raise KeyError(f"sample {sample_id}: regenerated {item['id']} instead")
         return item
 
