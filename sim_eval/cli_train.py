@@ -57,8 +57,6 @@ def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000
     """(train store, val store) for `sim-eval train`, built once and reused from the cache."""
     import itertools
 
-    import numpy as np
-
     from policies.gennav.data import Store, build_store, fit_rects_from_samples, prepare_split_stores
     cache = Path(cache or DEFAULT_CACHE)
     if data is not None:
@@ -254,9 +252,10 @@ def add_text_probe_parser(sub) -> None:
 
 
 # -- GENNAV + ablations on a split --------------------------------------------------
+_CHECKPOINTS = Path(__file__).resolve().parent.parent / "policies" / "checkpoints"   # from the package, any cwd
 ABLATIONS = {
-    "gennav": "policies/checkpoints/gennav.pt",
-    "gennav-paper": "policies/checkpoints/gennav-paper.pt",
+    "gennav": str(_CHECKPOINTS / "gennav.pt"),
+    "gennav-paper": str(_CHECKPOINTS / "gennav-paper.pt"),
 }
 
 
@@ -268,6 +267,7 @@ def evaluate_gennav_suite(checkpoints: dict[str, str], split: str = "test", n: i
     harness's scoring. Returns {name: summary}."""
     from policies.gennav.policy import GennavPolicy
     from sim_eval.evaluate import EvalSample, evaluate
+    from sim_eval.eval_data import split_row_id
     from envs.samples import DEFAULT_SIZES, generate_split
     n = n or DEFAULT_SIZES[split]
     samples = list(generate_split(split, n, seed=seed, workers=2))
@@ -276,20 +276,23 @@ def evaluate_gennav_suite(checkpoints: dict[str, str], split: str = "test", n: i
     def ev(s):
         c = s.scenario.camera
         dists = [t.get("landmark_distance_m") for t in s.annotation["targets"]]
-        return EvalSample(s.id, s.type, s.scenario.family, s.instruction, s.rgb, s.depth, s.road, s.gt_mask,
+        return EvalSample(split_row_id(s.id, seed), s.type, s.scenario.family, s.instruction, s.rgb, s.depth, s.road, s.gt_mask,
                           s.polygons, c if isinstance(c, CameraSpec) else CameraSpec(width=s.rgb.shape[1],
                                                                                       height=s.rgb.shape[0]),
                           float(min(dists)) if dists else None)
     evs = [ev(s) for s in samples]
+    source = {"split": split, "n": n, "seed": seed, "resolution": None}
     results = {}
     from policies.registry import make_policy
     for name in baselines:
-        results[name] = evaluate(make_policy(name), evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet)
+        results[name] = evaluate(make_policy(name), evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet,
+                                 source=source)
     for name, path in checkpoints.items():
         pol = GennavPolicy(checkpoint=path, preset=name if name in ("gennav", "gennav-paper") else "gennav",
                            threads=threads)
         pol.name = name
-        results[name] = evaluate(pol, evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet)
+        results[name] = evaluate(pol, evs, Path(out) / name, resume=True, total=len(evs), quiet=quiet,
+                                 source=source)
     (Path(out) / "table.json").write_text(json.dumps(results, indent=1, default=str))
     return results
 

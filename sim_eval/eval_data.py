@@ -24,16 +24,30 @@ def split_row_id(sample_id: str, seed: int) -> str:
     return f"{sample_id}@seed{int(seed)}"
 
 
+class SampleStream(Iterator[EvalSample]):
+    """Samples, and where they come from (`evaluate` records `source` in the run identity)."""
+
+    def __init__(self, samples, source: dict):
+        self._it = iter(samples)
+        self.source = source
+
+    def __next__(self) -> EvalSample:
+        return next(self._it)
+
+
 def eval_samples(data: str | None = None, split: str | None = None, n: int | None = None, seed: int = 0,
-                 resolution: str | None = None, workers: int = 1) -> tuple[Iterator[EvalSample], int]:
+                 resolution: str | None = None, workers: int = 1) -> tuple[SampleStream, int]:
     """(samples, count) from `data` (a directory) or `split`/`n`/`seed`."""
     from sim_eval.dataset import InMemorySplit, load_dataset
+    from sim_eval.runid import check_seed
     if data is not None:
         ds = load_dataset(data)
         count = len(ds) if n is None else min(n, len(ds))
-        return (item_to_sample(ds[i]) for i in range(count)), count
+        return SampleStream((item_to_sample(ds[i]) for i in range(count)), {"data": data}), count
+    check_seed(seed)
     ds = InMemorySplit(split, n=n, seed=seed, resolution=resolution, workers=workers)
-    return (_with_id(item_to_sample(it), split_row_id(it["id"], seed)) for it in ds), len(ds)
+    return SampleStream((_with_id(item_to_sample(it), split_row_id(it["id"], seed)) for it in ds),
+                        {"split": split, "n": n, "seed": seed, "resolution": resolution}), len(ds)
 
 
 def _with_id(sample: EvalSample, rid: str) -> EvalSample:

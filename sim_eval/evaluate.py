@@ -126,6 +126,7 @@ def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path,
     `source` says where the samples come from ({"split", "n", "seed",
     "resolution"} or {"data": DIR}) for the run identity; the summary covers
     exactly the samples given (resumed or not)."""
+    source = source if source is not None else getattr(samples, "source", None)   # eval_data.SampleStream
     pol = policy_identity(describe_policy(policy))
     run = open_run(out_dir, open_identity(pol, source), resume, open_run_info(pol, source, total))
     from tqdm import tqdm

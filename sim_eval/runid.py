@@ -20,12 +20,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from envs.safeload import LimitError, safe_json
 from sim_eval.errors import UserError
-from sim_eval.report.runs import CLOSED, OPEN, RESULTS_FILE, _check_closed, _check_open, read_run_info, write_run_info
+from sim_eval.report.runs import (CLOSED, OPEN, RESULTS_FILE, STATUSES, _check_closed, _check_open, read_run_info,
+                                  write_run_info)
 from sim_eval.runlog import truncate_partial_last_line
 
 ROW_SCHEMA_VERSION = 2
@@ -101,7 +102,7 @@ class RunIdentity:
     def first_difference(self, other: dict) -> str | None:
         """The first field (in declaration order) whose value differs from `other`'s, with both values."""
         mine = self.as_dict()
-        for name in mine:
+        for name in (f.name for f in fields(self)):
             if mine[name] != other.get(name):
                 return f"{name} differs (this run: {_short(other.get(name))}; now: {_short(mine[name])})"
         return None
@@ -248,8 +249,8 @@ def check_row(row, kind: str, run_hash: str | None) -> str | None:
         return "not a JSON object"
     if not isinstance(row.get("id"), str) or not row["id"]:
         return "no id"
-    if not isinstance(row.get("status"), str):
-        return "no status"
+    if row.get("status") not in STATUSES:
+        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
     why = _check_closed(row) if kind == CLOSED else _check_open(row)
     if why:
         return why

@@ -89,14 +89,15 @@ class _Use:
             self.backend.close()
 
 
-def _drive(backend: Backend, job: Job, tasks: Iterable, run, done: set, bar) -> None:
-    """The single writer: one row per key, in completion order, stamped with the run's hash."""
+def _drive(backend: Backend, job: Job, tasks: Iterable, results: Path, done: set, bar, stamp=None) -> None:
+    """The single writer: one row per key, in completion order (`stamp`: the
+    run's RunState.stamp, which adds the run hash)."""
     from sim_eval.runlog import RowWriter
-    with RowWriter(run.results) as writer:
+    with RowWriter(results) as writer:
         for key, row in backend.map_unordered(job, tasks):
             if key in done:
                 continue
-            writer.write(run.stamp(row))
+            writer.write(stamp(row) if stamp else row)
             done.add(key)
             bar.update(1)
             if isinstance(row, dict):
@@ -167,7 +168,7 @@ def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | 
                    desc=f"run {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="ep",
                    dynamic_ncols=True)
         try:
-            _drive(be, job, tasks, run, done, bar)
+            _drive(be, job, tasks, run.results, done, bar, run.stamp)
         finally:
             bar.close()
     return finish_closed(run, [s.id for s in specs])
@@ -235,7 +236,7 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
                    desc=f"eval {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="sample",
                    dynamic_ncols=True)
         try:
-            _drive(be, job, ((k, p) for k, p in tasks if k not in done), run, done, bar)
+            _drive(be, job, ((k, p) for k, p in tasks if k not in done), run.results, done, bar, run.stamp)
         finally:
             bar.close()
     return finish_open(run, keys)

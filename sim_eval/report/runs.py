@@ -24,11 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.safeload import LimitError, safe_json, safe_yaml
+
 SCENARIOS_FILE = "scenarios.yaml"
 RUN_INFO_FILE = "run.json"
 RESULTS_FILE = "results.jsonl"
 CLOSED, OPEN = "closed-loop", "open-loop"
-STATUSES = ("ok", "policy_error", "sim_error")
+STATUSES = ("ok", "policy_error", "sim_error")   # row status classes (docs/runs.md)
 TYPES = ("no-target", "single-target", "multi-target")
 EXISTENCE = ("TP", "TN", "FP", "FN")
 
@@ -85,9 +87,9 @@ def save_scenarios(out_dir, specs, cfg=None) -> Path:
     old = []
     if path.exists():
         try:
-            old = [d for d in (yaml.safe_load(path.read_text()) or {}).get("scenarios", [])
+            old = [d for d in (safe_yaml(path.read_text()) or {}).get("scenarios", [])
                    if isinstance(d, dict) and d.get("id") not in ids]
-        except (yaml.YAMLError, AttributeError, OSError):
+        except (yaml.YAMLError, AttributeError, OSError, LimitError):
             old = []
     header = "# The episodes of this run as they ran (written by sim-eval; used to re-render frames for reports).\n"
     _atomic_write(path, header + yaml.safe_dump({"scenarios": old + new}, sort_keys=False, width=120))
@@ -109,8 +111,8 @@ def read_run_info(run_dir) -> tuple[dict, str | None]:
     if not path.exists():
         return {}, None
     try:
-        info = json.loads(path.read_text())
-    except (json.JSONDecodeError, OSError, UnicodeDecodeError) as exc:
+        info = safe_json(path.read_text())
+    except (json.JSONDecodeError, OSError, UnicodeDecodeError, LimitError) as exc:
         return {}, f"{RUN_INFO_FILE}: unreadable ({exc}); ignored"
     if not isinstance(info, dict):
         return {}, f"{RUN_INFO_FILE}: not a JSON object; ignored"
@@ -126,8 +128,8 @@ def load_scenarios(run_dir) -> tuple[dict, list[str]]:
     if not path.exists():
         return {}, []
     try:
-        data = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
+        data = safe_yaml(path.read_text())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError, LimitError) as exc:
         return {}, [f"{SCENARIOS_FILE}: unreadable ({str(exc).splitlines()[0]}); frames cannot be re-rendered"]
     items = data.get("scenarios") if isinstance(data, dict) else None
     if not isinstance(items, list):
@@ -275,9 +277,12 @@ def load_run(run_dir) -> RunData:
         if not raw.strip():
             continue
         try:
-            row = json.loads(raw.decode("utf-8"))
+            row = safe_json(raw.decode("utf-8"))
         except UnicodeDecodeError:
             skipped.append(f"line {i}: not UTF-8 text")
+            continue
+        except LimitError as exc:
+            skipped.append(f"line {i}: refused ({exc})")
             continue
         except json.JSONDecodeError as exc:
             last = i == len(lines) or (i == len(lines) - 1 and not lines[-1])

@@ -13,6 +13,7 @@ episode (see gallery.py), so videos can be made after the run.
 """
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 from pathlib import Path
@@ -27,6 +28,14 @@ from sim_eval.report.topdown import Minimap
 VIDEO_WIDTH = 960
 BAND_H = 36
 CODEC = "libx264"
+
+
+def video_name(episode_id: str) -> str:
+    """The MP4 file name of an episode: its id made file-safe plus a short hash
+    of the id, so ids that differ only in unsafe characters (a/b, a_b) never
+    share a file."""
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in episode_id)[:80]
+    return f"{safe}-{hashlib.sha256(episode_id.encode('utf-8')).hexdigest()[:8]}.mp4"
 
 
 class VideoError(ValueError):
@@ -232,7 +241,6 @@ def write_run_videos(run: RunData | str | Path, ids=None, out_dir=None, max_vide
         if spec is None:
             log(f"video: {row['id']}: not in {run.path}/scenarios.yaml; skipped")
             continue
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in row["id"])
-        done.append(write_episode_video(out / f"{safe}.mp4", spec, row))
+        done.append(write_episode_video(out / video_name(row["id"]), spec, row))
     log(f"video: wrote {len(done)} MP4(s) to {out}")
     return done

@@ -251,12 +251,14 @@ def test_server_going_away_mid_run_gives_rows_not_a_crash(server, tmp_path):
     samples = [sample(0), sample(1), sample(2, exists=False), sample(3)]
     summary = evaluate(make(server, tmp_path), samples, tmp_path / "run", quiet=True)
     rows = rows_of(tmp_path / "run")
-    assert [r["status"] for r in rows] == ["ok"] * 4
+    assert [r["status"] for r in rows] == ["ok"] + ["policy_error"] * 3     # a failed call is not a silent ok
+    assert [r["error_class"] for r in rows] == [None] + ["connection"] * 3
     assert [r["mllm_status"] for r in rows] == ["ok", "connection_error", "connection_error", "connection_error"]
     # scoring rule: no usable mask = a no-target answer
     assert [r["outcome"] for r in rows] == ["TP", "FN", "TN", "FN"]
     assert rows[0]["iou"] > 0.95 and rows[1]["raw"] == "" and "cannot reach" in rows[3]["mllm_error"]
-    assert summary["status_counts"] == {"ok": 4} and summary["accuracy"] == 50.0
+    assert summary["status_counts"] == {"ok": 1, "policy_error": 3} and summary["accuracy"] == 50.0
+    assert summary["errors"]["failed_calls"] == 3 and summary["errors"]["errors_by_class"] == {"connection": 3}
 
 
 def test_rows_record_raw_text_and_status_and_are_scored(server, tmp_path):
@@ -418,7 +420,9 @@ def test_closed_loop_runs_and_survives_the_server_going_away(server, tmp_path):
         assert n == len(row["frames"]) > 3
         server.script([reply(NO_TARGET), {"stop": True}])
         row = run_episode(spec, make(server, tmp_path, cache_dir="none", retries=1), cfg, pool)
-        assert row["status"] == "ok" and row["outcome"] == "declined", (row["status"], row["error"])
+        # the failed calls are answered no-target (the episode still declines) and counted
+        assert row["status"] == "policy_error" and row["outcome"] == "declined", (row["status"], row["error"])
+        assert row["error_class"] == "connection" and row["failed_calls"] == row["policy_calls"] - 1 > 0
         assert len(row["frames"]) > 3 and len(server.chat_requests) == n + 2
     finally:
         pool.shutdown(wait=False)
