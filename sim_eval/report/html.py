@@ -101,7 +101,14 @@ def _tag(text, good: bool | None = None) -> str:
 # --------------------------------------------------------------- tables
 
 CL_HEAD = ["run", "n", "goal reach %", "decline %", "collision %", "false stop %", "final dist m",
-           "time to goal s", "frame msIoU", "frame acc %", "episodes/min"]
+           "time to goal s", "frame msIoU", "frame acc %", "episodes/min", "failed policy calls"]
+
+
+def _failed_calls(s: dict) -> str:
+    """Failed policy calls beside the scores (sim_eval.failures): "k/n (class m, ...)"."""
+    e = s.get("errors") or {}
+    by = ", ".join(f"{k} {v}" for k, v in (e.get("errors_by_class") or {}).items())
+    return _e(f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}" + (f" ({by})" if by else ""))
 
 
 def _cl_cells(name: str, g: dict, s: dict | None = None) -> list:
@@ -109,9 +116,10 @@ def _cl_cells(name: str, g: dict, s: dict | None = None) -> list:
              _f(g.get("collision_rate")), _f(g.get("false_stop_rate")), _f(g.get("mean_final_distance_m"), 2),
              _f(g.get("mean_time_to_goal_s"), 1)]
     if s is not None:
-        cells += [_f(s.get("frame_msIoU")), _f(s.get("frame_accuracy")), _f(s.get("episodes_per_min"))]
+        cells += [_f(s.get("frame_msIoU")), _f(s.get("frame_accuracy")), _f(s.get("episodes_per_min")),
+                  _failed_calls(s)]
     else:
-        cells += ["", "", ""]
+        cells += ["", "", "", ""]
     return cells
 
 
@@ -139,13 +147,14 @@ def closed_loop_tables(runs: list[RunData]) -> str:
     return "\n".join(out)
 
 
-OL_HEAD = ["run", "n", "msIoU", "P@0.1", "P@0.2", "Acc", "gIoU", "cIoU", "N-acc", "T-acc", "ms/sample"]
+OL_HEAD = ["run", "n", "msIoU", "P@0.1", "P@0.2", "Acc", "gIoU", "cIoU", "N-acc", "T-acc", "ms/sample",
+           "failed policy calls"]
 
 
 def _ol_cells(name: str, s: dict) -> list:
     return [_e(name), s.get("n", 0), _f(s.get("msIoU"), 2), _f(s.get("P@0.1"), 2), _f(s.get("P@0.2"), 2),
             _f(s.get("accuracy"), 2), _f(s.get("gIoU"), 2), _f(s.get("cIoU"), 2), _f(s.get("N-acc"), 2),
-            _f(s.get("T-acc"), 2), _f(s.get("ms_per_sample"), 2)]
+            _f(s.get("T-acc"), 2), _f(s.get("ms_per_sample"), 2), _failed_calls(s)]
 
 
 def _ol_family(run: RunData) -> dict[str, dict]:
@@ -561,7 +570,6 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
         raise ValueError("no run directory given")
     runs = [load_run(d) for d in dirs]
     _unique_names(runs)
-    kinds = {r.kind for r in runs}
     out_path = Path(out) if out is not None else _default_out(dirs)
     if not out_path.parent.exists():
         raise ValueError(f"{out_path}: directory {out_path.parent} does not exist")
