@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from envs.config import ConfigError
 from envs.families import family_module
 from envs.gym_env import movers_of
 from envs.highway import WORLDS
@@ -39,6 +40,17 @@ class LoopConfig:
     camera_height: int | None = None
     controller: ControllerConfig = ControllerConfig()
     pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
+
+    def __post_init__(self) -> None:
+        """Checked where it enters (the CLI checks the flags first): a bad value is a ConfigError."""
+        t = self.policy_timeout_s
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or not 0 < t <= 3600:
+            raise ConfigError("policy_timeout_s", f"{t!r} is out of range; allowed: > 0 and <= 3600 seconds")
+        if isinstance(self.ground_every, bool) or not isinstance(self.ground_every, int) or self.ground_every < 1:
+            raise ConfigError("ground_every", f"{self.ground_every!r} is out of range; allowed: a positive integer")
+        if not (isinstance(self.pass_margin_m, (int, float)) and math.isfinite(self.pass_margin_m)
+                and 0 <= self.pass_margin_m <= 1000):
+            raise ConfigError("pass_margin_m", f"{self.pass_margin_m!r} is out of range; allowed: 0 to 1000")
 
 
 class PolicyTimeout(Exception):

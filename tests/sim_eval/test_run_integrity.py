@@ -277,3 +277,10 @@ def test_gennav_eval_default_checkpoints_resolve_from_the_package():
 
     from sim_eval.cli_train import ABLATIONS
     assert all(Path(p).is_absolute() and Path(p).exists() for p in ABLATIONS.values())
+
+
+@pytest.mark.parametrize("value", [float("nan"), -1.0, 0.0, float("inf")])
+def test_loop_config_from_python_checks_the_timeout(value):
+    from envs.config import ConfigError
+    with pytest.raises(ConfigError, match="policy_timeout_s"):
+        LoopConfig(policy_timeout_s=value)
