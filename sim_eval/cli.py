@@ -264,7 +264,7 @@ def _bench_workers_compat(b) -> None:
 
 def _cmd_eval(args) -> int:
     from sim_eval.eval_data import eval_samples
-    from sim_eval.evaluate import evaluate, format_breakdown, format_table
+    from sim_eval.open_loop import evaluate, format_breakdown, format_table
     if (args.data is None) == (args.split is None):
         raise UserError("give exactly one of --data DIR or --split S (with --n N --seed K)")
     if _parallel(args):   # --workers N / --backend ray: sim_eval.backends (same rows and summary)
@@ -392,6 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     register_dataset(sub, b)
     _add_dataset_backend(sub)
     _bench_workers_compat(b)
+    from sim_eval.cli_policies import register as register_policies
+    register_policies(sub, b)
     from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
     return p
 

@@ -266,7 +266,7 @@ def evaluate_gennav_suite(checkpoints: dict[str, str], split: str = "test", n: i
     and registry baselines on one generated split (generated once), with the
     harness's scoring. Returns {name: summary}."""
     from policies.gennav.policy import GennavPolicy
-    from sim_eval.evaluate import EvalSample, evaluate
+    from sim_eval.open_loop import EvalSample, evaluate
     from sim_eval.eval_data import split_row_id
     from envs.samples import DEFAULT_SIZES, generate_split
     n = n or DEFAULT_SIZES[split]
@@ -316,7 +316,7 @@ def _cmd_gennav_eval(args) -> int:
         print(json.dumps({k: {m: v.get(m) for m in ("msIoU", "P@0.1", "P@0.2", "accuracy", "ms_per_sample")}
                           for k, v in res.items()}))
     else:
-        from sim_eval.evaluate import format_table
+        from sim_eval.open_loop import format_table
         print(format_table(list(res.items())))
     return 0
 

@@ -23,7 +23,7 @@ from envs.render import Renderer
 from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
-from sim_eval.evaluate import EvalSample, make_observation
+from sim_eval.open_loop import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
@@ -173,6 +173,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
                            "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
                            "pred_polygons": row_polygons(pred.polygons), "error": failed})
+            if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
+                frames[-1]["server_ms"] = pred.meta["server_ms"]
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
             if ctrl.state.goal is not None:

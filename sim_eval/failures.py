@@ -20,6 +20,9 @@ ERROR_RATE_EXIT = 3
 def classify_exception(exc: BaseException) -> str:
     """The reason class of an exception a policy call raised."""
     from sim_eval.closed_loop import PolicyTimeout
+    reason = getattr(exc, "reason", None)          # adapters that classify their own failures (remote)
+    if isinstance(reason, str) and reason in ERROR_CLASSES:
+        return reason
     if isinstance(exc, (PolicyTimeout, TimeoutError)):
         return "timeout"
     if isinstance(exc, (ConnectionError, OSError)):

@@ -261,7 +261,7 @@ def check_row(row, kind: str, run_hash: str | None) -> str | None:
             from sim_eval.run import summarize_episodes
             summarize_episodes([row])
         else:
-            from sim_eval.evaluate import summarize_rows
+            from sim_eval.open_loop import summarize_rows
             summarize_rows([row])
     except Exception as exc:  # noqa: BLE001 - a row the summary cannot read is not a row
         return f"cannot be summarized ({type(exc).__name__}: {exc})"

@@ -11,6 +11,7 @@ at construction (server down, refused, another protocol) are `PolicyError`
 """
 from __future__ import annotations
 
+import inspect
 import itertools
 import time
 import urllib.error
@@ -26,10 +27,12 @@ from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_p
                                       parse_metadata, unpack)
 
 TOO_BIG = 1009   # WebSocket close code: message too big
+# websockets >= 17 warns when connect() is used without `with` unless asked for the connection directly
+_LEGACY = {"legacy": True} if "legacy" in inspect.signature(connect).parameters else {}
 
 
 class RemotePolicyError(RuntimeError):
-    """A failed remote call. `reason`: timeout | connection | malformed | invalid_prediction | server_error | oversized."""
+    """A failed remote call. `reason`: timeout | connection | malformed | invalid_prediction | server_error."""
 
     def __init__(self, reason: str, message: str):
         super().__init__(f"remote policy {reason}: {message}")
@@ -64,7 +67,7 @@ class RemotePolicy(Policy):
         """Connect and read the metadata handshake."""
         try:
             ws = connect(self.url, open_timeout=self.connect_timeout_s, compression=None, max_size=self.max_size,
-                         ping_interval=None, proxy=None, close_timeout=1)
+                         ping_interval=None, proxy=None, close_timeout=1, **_LEGACY)
         except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
             raise RemotePolicyError("connection", f"cannot connect ({type(exc).__name__}: {exc})") from None
         try:
@@ -155,7 +158,7 @@ class RemotePolicy(Policy):
                 self._close()
                 code = getattr(exc.sent, "code", None) or getattr(exc.rcvd, "code", None)
                 if code == TOO_BIG:
-                    raise RemotePolicyError("oversized", f"an answer exceeded max_frame_mb "
+                    raise RemotePolicyError("malformed", f"oversized: an answer exceeded max_frame_mb "
                                             f"({self.max_size / 2**20:g} MB)") from None
                 why = f"connection closed ({exc})"
             except RemotePolicyError as exc:

@@ -32,10 +32,11 @@ class ProtocolError(ValueError):
 
 def _pack_default(obj):
     if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
+        arr = obj if obj.flags.c_contiguous else np.ascontiguousarray(obj)
         if arr.dtype.byteorder == ">":
             arr = arr.astype(arr.dtype.newbyteorder("<"))
-        return {"__ndarray__": True, "data": arr.tobytes(), "dtype": arr.dtype.str, "shape": list(arr.shape)}
+        data = memoryview(arr.reshape(-1).view(np.uint8)) if arr.size else b""   # no copy before msgpack's own
+        return {"__ndarray__": True, "data": data, "dtype": arr.dtype.str, "shape": list(arr.shape)}
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot send {type(obj).__name__} over the remote protocol")

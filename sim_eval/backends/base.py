@@ -199,7 +199,7 @@ class SampleJob(Job):
     prefetch = 2
 
     def run(self, worker: "Worker", ref) -> dict:
-        from sim_eval.evaluate import evaluate_sample
+        from sim_eval.open_loop import evaluate_sample
         sample = load_sample(ref, worker.cache)
         row = evaluate_sample(worker.policy, sample)
         row["policy"] = worker.policy.name

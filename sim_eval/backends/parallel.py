@@ -210,7 +210,7 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
                       quiet: bool = False, address: str | None = None, retries: int = DEFAULT_RETRIES,
                       checkpoint: str | None = None, options: dict | None = None) -> dict:
     """`evaluate` on a backend: same rows (timing aside), summary and run.json."""
-    from sim_eval.evaluate import evaluate, finish_open, open_run_info
+    from sim_eval.open_loop import evaluate, finish_open, open_run_info
     from sim_eval.runid import check_seed, open_identity, open_run, precheck_out
     check_seed(seed)
     spec = policy_spec(policy, checkpoint, options)

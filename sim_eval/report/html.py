@@ -158,7 +158,7 @@ def _ol_cells(name: str, s: dict) -> list:
 
 
 def _ol_family(run: RunData) -> dict[str, dict]:
-    from sim_eval.evaluate import summarize_rows
+    from sim_eval.open_loop import summarize_rows
     fams = sorted({str(r.get("family")) for r in run.rows})
     return {f: summarize_rows([r for r in run.rows if str(r.get("family")) == f]) for f in fams}
 

@@ -234,7 +234,7 @@ def _summarize(kind: str, rows: list[dict]) -> dict:
     if kind == CLOSED:
         from sim_eval.run import summarize_episodes
         return summarize_episodes(rows)
-    from sim_eval.evaluate import summarize_rows
+    from sim_eval.open_loop import summarize_rows
     return summarize_rows(rows)
 
 

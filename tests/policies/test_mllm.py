@@ -15,7 +15,7 @@ from policies.mllm.client import ChatClient
 from policies.mllm.config import config_from_options
 from policies.mllm.parse import clip_polygon, parse_answer
 from policies.registry import make_policy
-from sim_eval.evaluate import EvalSample, evaluate
+from sim_eval.open_loop import EvalSample, evaluate
 from tests.policies.fake_openai import FakeOpenAI, free_port, reply, status
 
 W, H = 320, 180

@@ -20,7 +20,7 @@ from sim_eval.backends.parallel import _drive
 from sim_eval.backends.testing import arm, crashes
 from sim_eval.cli import main
 from sim_eval.closed_loop import LoopConfig
-from sim_eval.evaluate import evaluate
+from sim_eval.open_loop import evaluate
 from sim_eval.eval_data import eval_samples
 from sim_eval.run import load_episodes, run_suite
 from sim_eval.runlog import read_rows

@@ -10,7 +10,7 @@ from policies.registry import make_policy
 from sim_eval.cli import main
 from sim_eval.closed_loop import LoopConfig
 from sim_eval.eval_data import eval_samples
-from sim_eval.evaluate import evaluate
+from sim_eval.open_loop import evaluate
 from sim_eval.run import load_episodes, run_suite
 from sim_eval.runid import REJECTED_FILE, RunError
 from sim_eval.suites import suite_path

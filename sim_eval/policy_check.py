@@ -20,7 +20,7 @@ import numpy as np
 from policies.base import GroundTruth, Observation, Policy, Prediction, Requirements
 from policies.registry import make_policy
 from sim_eval.eval_data import item_to_sample
-from sim_eval.evaluate import EvalSample, make_observation
+from sim_eval.open_loop import EvalSample, make_observation
 
 TYPES = ("no-target", "single-target", "multi-target")
 RESOLUTIONS = ((640, 360), (960, 540))     # the first as rendered for most policies, the second another one

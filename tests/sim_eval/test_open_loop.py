@@ -7,7 +7,7 @@ from envs.spec import CameraSpec
 from policies.base import Policy, Prediction, Requirements
 from policies.registry import default_registry, make_policy
 from sim_eval.eval_data import eval_samples
-from sim_eval.evaluate import EvalSample, evaluate, summarize_rows
+from sim_eval.open_loop import EvalSample, evaluate, summarize_rows
 from sim_eval.runlog import read_rows
 
 

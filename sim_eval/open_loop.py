@@ -79,7 +79,7 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
     try:
         pred = policy.predict(obs)
         ms = (time.perf_counter() - t) * 1000
-        extra = {k: v for k, v in (getattr(pred, "meta", None) or {}).items() if k.startswith("mllm_") or k == "raw"}
+        extra = {k: v for k, v in (getattr(pred, "meta", None) or {}).items() if k.startswith("mllm_") or k in ("raw", "server_ms")}
         if sx != 1.0 or sy != 1.0:
             pred = pred.scaled(sx, sy)
         fields, _ = score(pred, sample.gt_mask, sample.gt_exists)

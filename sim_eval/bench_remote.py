@@ -1,0 +1,137 @@
+"""`sim-eval bench remote`: what the remote protocol costs, measured beside
+the same policy in-process in one run (this machine's speed drifts, so the
+ratio and the difference are the figures).
+
+- Per call: a probe policy (`ProbePolicy`, nearly free, so the transport is
+  what is measured) in-process and through `sim-eval serve` in a separate
+  process on 127.0.0.1, at 640x360 RGB + depth and at 1600x900 RGB; median
+  ms per call and the overhead (remote - in-process).
+- Closed loop: a suite with `loop_policy` in-process and served, episodes/min
+  of each and their ratio.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from envs.spec import CameraSpec
+from policies.base import Observation, Policy, Prediction, Requirements
+from policies.baselines import lane_region
+from policies.registry import PolicyError, make_policy
+
+CONFIGS = (("640x360_rgb_depth", 640, 360, True), ("1600x900_rgb", 1600, 900, False))
+
+
+class ProbePolicy(Policy):
+    """Reads its inputs (so they must arrive) and answers a fixed lane region."""
+
+    name = "probe"
+
+    def __init__(self, depth: bool = False, width: int | None = None, height: int | None = None):
+        self.requirements = Requirements(rgb=True, depth=bool(depth),
+                                         resolution=(int(width), int(height)) if width and height else None)
+
+    def _predict(self, obs: Observation) -> Prediction:
+        touched = int(obs.rgb[::97, ::97].sum()) + (0 if obs.depth is None else int(obs.depth[::97, ::97].size))
+        return Prediction(1.0, [lane_region(obs.camera)], np.array([0.0, 1.0, 0.0]), meta={"touched": touched})
+
+
+class ServerProcess:
+    """`sim-eval serve` in a child process on a free port (context manager)."""
+
+    def __init__(self, policy: str, options: dict | None = None, checkpoint: str | None = None,
+                 max_batch: int = 8, startup_s: float = 120.0):
+        cmd = [sys.executable, "-m", "sim_eval.cli", "serve", "--policy", policy, "--port", "0",
+               "--max-batch", str(max_batch)]
+        if checkpoint:
+            cmd += ["--checkpoint", checkpoint]
+        for k, v in (options or {}).items():
+            cmd += ["--policy-opt", f"{k}={v}"]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1])]
+                                            + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        deadline = time.monotonic() + startup_s
+        self.url = None
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            if line.startswith("serving "):
+                self.url = line.split(" on ", 1)[1].split()[0]
+                break
+        if self.url is None:
+            err = self.proc.stderr.read() if self.proc.poll() is not None else ""
+            self.close()
+            raise PolicyError(f"bench remote: the server did not start ({err.strip().splitlines()[-1] if err else 'no output'})")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _median_ms(policy: Policy, obs: Observation, calls: int) -> float:
+    policy.predict(obs)                                   # warm-up (connection, caches)
+    ts = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        policy.predict(obs)
+        ts.append((time.perf_counter() - t) * 1000)
+    return float(np.median(ts))
+
+
+def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = None, loop_policy: str = "gennav",
+                 checkpoint: str | None = None) -> dict:
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.run import load_episodes, run_suite
+    from sim_eval.suites import suite_path
+    rng = np.random.default_rng(0)
+    out: dict = {"calls": calls}
+    for label, w, h, depth in CONFIGS:
+        cam = CameraSpec(width=w, height=h)
+        obs = Observation("Park behind the red car on the right.", rng.integers(0, 255, (h, w, 3), np.uint8), cam,
+                          np.full((h, w), 20.0, np.float32) if depth else None, None, None, "bench-0")
+        local = ProbePolicy(depth=depth)
+        with ServerProcess("sim_eval.bench_remote:ProbePolicy", {"depth": str(depth).lower()}) as srv:
+            remote = make_policy("remote", url=srv.url)
+            inproc, rem = _median_ms(local, obs, calls), _median_ms(remote, obs, calls)
+            remote.close()
+        out[f"ms_per_call_inprocess_{label}"] = round(inproc, 3)
+        out[f"ms_per_call_remote_{label}"] = round(rem, 3)
+        out[f"overhead_ms_{label}"] = round(rem - inproc, 3)
+    specs = load_episodes(suite_path(suite), episodes)
+    cfg = LoopConfig()
+    with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp:
+        t = time.perf_counter()
+        a = run_suite(specs, make_policy(loop_policy, checkpoint=checkpoint), Path(tmp) / "inprocess", cfg=cfg,
+                      quiet=True)
+        wall_in = time.perf_counter() - t
+        with ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
+            remote = make_policy("remote", url=srv.url)
+            t = time.perf_counter()
+            b = run_suite(specs, remote, Path(tmp) / "remote", cfg=cfg, quiet=True)
+            wall_rem = time.perf_counter() - t
+            remote.close()
+    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs),
+                "episodes_per_min_inprocess": round(60 * len(specs) / wall_in, 2),
+                "episodes_per_min_remote": round(60 * len(specs) / wall_rem, 2),
+                "remote_over_inprocess": round(wall_in / wall_rem, 3),
+                "same_outcomes": a.get("outcomes") == b.get("outcomes")})
+    return out
+
