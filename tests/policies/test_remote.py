@@ -1,0 +1,190 @@
+"""Remote policies: the wire format, the client against misbehaving servers,
+and `serve` (batching several clients with answers identical to unbatched)."""
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from envs.spec import CameraSpec
+from policies.base import GroundTruth, Observation
+from policies.registry import PolicyError, make_policy
+from policies.remote.client import RemotePolicy, RemotePolicyError
+from policies.remote.protocol import ProtocolError, decode_prediction, pack, unpack
+from policies.remote.server import PolicyServer, ServerConfig
+from tests.policies.fake_remote import FakeServer
+
+
+def obs(w=320, h=180, depth=False, instruction="Park behind the red car.", sid="s-1"):
+    rng = np.random.default_rng(0)
+    return Observation(instruction, rng.integers(0, 255, (h, w, 3), np.uint8), CameraSpec(width=w, height=h),
+                       np.full((h, w), 12.0, np.float32) if depth else None, None,
+                       GroundTruth(True, (np.zeros((3, 2)),)), sid)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def fake():
+    servers = []
+
+    def start(mode):
+        s = FakeServer(mode)
+        servers.append(s)
+        return s
+    yield start
+    for s in servers:
+        s.stop()
+
+
+# -- wire format -----------------------------------------------------------------------------------------
+def test_arrays_round_trip_without_pickle():
+    arrays = [np.zeros((3, 4), bool), np.arange(6, dtype="<f4").reshape(2, 3), np.zeros((0, 2)), np.array(3.5),
+              np.arange(12).reshape(3, 4)[:, ::2], np.arange(4, dtype=">f4")]
+    for a in arrays:
+        b = unpack(pack({"type": "x", "a": a}))["a"]
+        assert b.shape == a.shape and b.dtype.str.lstrip("<|>") == a.dtype.str.lstrip("<|>") and (b == a).all()
+
+
+def test_object_arrays_and_bad_sizes_are_refused():
+    import msgpack
+    frame = msgpack.packb({"type": "x", "a": {"__ndarray__": True, "data": b"\0" * 8, "dtype": "|O", "shape": [1]}})
+    with pytest.raises(ProtocolError, match="dtype '|O' is not allowed"):
+        unpack(frame)
+    frame = msgpack.packb({"type": "x", "a": {"__ndarray__": True, "data": b"\0" * 7, "dtype": "<f4", "shape": [2]}})
+    with pytest.raises(ProtocolError, match="needs 8 bytes, got 7"):
+        unpack(frame)
+    with pytest.raises(ProtocolError, match="malformed msgpack"):
+        unpack(b"\xc1")
+
+
+def test_prediction_rules():
+    with pytest.raises(Exception, match="NaN"):
+        decode_prediction({"exist_prob": 0.5, "polygons": [[[np.nan, 0], [1, 1], [2, 0]]]})
+    with pytest.raises(Exception, match="not in"):
+        decode_prediction({"exist_prob": 1.5, "polygons": []})
+    with pytest.raises(Exception, match="sum to 1"):
+        decode_prediction({"exist_prob": 0.5, "polygons": [], "class_probs": [0.5, 0.5, 0.5]})
+    p = decode_prediction({"exist_prob": 0.5, "polygons": [[[0, 0], [1, 1], [2, 0]]], "class_probs": [0.2, 0.3, 0.5]})
+    assert p.polygons[0].shape == (3, 2)
+
+
+# -- serve + client ----------------------------------------------------------------------------------------
+def test_served_policy_answers_like_in_process():
+    local = make_policy("random", seed=3)
+    with PolicyServer(make_policy("random", seed=3), ServerConfig(port=0)) as srv:
+        rp = make_policy("remote", url=srv.url)
+        rp.health_check()
+        assert rp.name == "random" and rp.requirements.ground_truth is False
+        for i in range(6):
+            o = obs(sid=f"s-{i}", depth=True)
+            a, b = local.predict(o), rp.predict(o)
+            assert a.exist_prob == b.exist_prob and len(a.polygons) == len(b.polygons)
+            for p, q in zip(a.polygons, b.polygons):
+                assert np.array_equal(p, q)
+            assert "server_ms" in b.meta
+        assert len(rp.predict_batch([obs(sid=f"s-{i}") for i in range(5)])) == 5
+        rp.reset()
+        rp.close()
+
+
+def test_ground_truth_is_never_sent_and_gt_policies_are_not_served(fake):
+    with pytest.raises(PolicyError, match="reads ground truth"):
+        PolicyServer(make_policy("oracle"))
+    srv = fake("ok")
+    rp = RemotePolicy(srv.url)
+    from policies.remote.protocol import encode_observation
+    assert "ground_truth" not in encode_observation(obs())
+    assert rp.predict(obs()).exist_prob == 0.9
+
+
+def test_server_batches_several_clients_with_identical_answers():
+    ref = make_policy("random", seed=1)
+    with PolicyServer(make_policy("random", seed=1), ServerConfig(port=0, max_batch=8, max_wait_ms=50)) as srv:
+        clients = [RemotePolicy(srv.url) for _ in range(4)]
+        results: dict = {}
+
+        def work(k):
+            results[k] = [clients[k].predict(obs(sid=f"c{k}-{i}")) for i in range(5)]
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+        [t.start() for t in threads]
+        [t.join(30) for t in threads]
+        assert srv.calls == 20 and srv.batches < srv.calls      # some calls were answered together
+        for k in range(4):
+            for i, p in enumerate(results[k]):
+                q = ref.predict(obs(sid=f"c{k}-{i}"))
+                assert p.exist_prob == q.exist_prob
+                assert all(np.array_equal(a, b) for a, b in zip(p.polygons, q.polygons))
+
+
+def test_server_keeps_serving_after_a_bad_call():
+    with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        rp._ws.send(b"\xc1")                                   # garbage from a client
+        rp._ws.send(pack({"type": "infer", "id": 999, "obs": {"instruction": 3}}))
+        time.sleep(0.2)
+        rp._close()
+        assert RemotePolicy(srv.url).predict(obs()).exist_prob == 1.0
+
+
+# -- bad servers ---------------------------------------------------------------------------------------------
+def test_server_down_is_one_line_at_the_start():
+    with pytest.raises(PolicyError, match=r"policy 'remote' at ws://127.0.0.1:\d+: cannot connect"):
+        RemotePolicy(f"ws://127.0.0.1:{free_port()}", connect_timeout_s=2)
+
+
+def test_bad_urls():
+    with pytest.raises(PolicyError, match="needs --policy-opt url"):
+        RemotePolicy()
+    with pytest.raises(PolicyError, match="must look like ws://HOST:PORT"):
+        RemotePolicy("http://127.0.0.1:80")
+
+
+@pytest.mark.parametrize("mode,match", [("protocol2", "server speaks protocol 2; this client speaks 1"),
+                                        ("garbage_handshake", "handshake: malformed msgpack")])
+def test_handshake_failures_are_one_line(fake, mode, match):
+    with pytest.raises(PolicyError, match=match):
+        RemotePolicy(fake(mode).url, connect_timeout_s=3)
+
+
+def test_unhealthy_server_fails_the_health_check(fake):
+    rp = RemotePolicy(fake("unhealthy").url)
+    with pytest.raises(PolicyError, match="health check .* failed \\(HTTP 503\\)"):
+        rp.health_check()
+
+
+@pytest.mark.parametrize("mode,reason", [("malformed", "malformed"), ("schema", "malformed"),
+                                         ("nan", "invalid_prediction"), ("oversized", "malformed"),
+                                         ("silent", "timeout"), ("error", "server_error")])
+def test_mid_run_failures_raise_with_a_reason(fake, mode, reason):
+    rp = RemotePolicy(fake(mode).url, timeout_s=1.0, max_frame_mb=1.0, retries=1, backoff_s=0.01)
+    with pytest.raises(RemotePolicyError) as e:
+        rp.predict(obs())
+    assert e.value.reason == reason
+    if mode == "error":
+        assert "CUDA out of memory" in str(e.value)
+
+
+def test_dropped_connection_is_reopened_and_stale_answers_skipped(fake):
+    srv = fake("drop_once")
+    rp = RemotePolicy(srv.url, retries=2, backoff_s=0.01)
+    assert rp.predict(obs()).exist_prob == 0.9 and srv.infers == 2
+    rp2 = RemotePolicy(fake("stale_then_ok").url)
+    assert rp2.predict(obs()).exist_prob == 0.9
+
+
+def test_a_server_that_goes_away_mid_run_gives_a_connection_error():
+    srv = PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)).start()
+    rp = RemotePolicy(srv.url, retries=1, backoff_s=0.01, connect_timeout_s=1)
+    rp.predict(obs())
+    srv.stop()
+    with pytest.raises(RemotePolicyError) as e:
+        rp.predict(obs())
+    assert e.value.reason == "connection"
