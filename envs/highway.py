@@ -15,7 +15,6 @@ from highway_env.envs.parking_env import ParkingEnv
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
-from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, Obstacle
 
@@ -97,7 +96,7 @@ class CurbsideWorld(_SceneWorld, AbstractEnv):
 
     def _reset(self) -> None:
         net = RoadNetwork()
-        c, s, n = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+        c, s = LineType.CONTINUOUS_LINE, LineType.STRIPED
         L0, L1 = cb.X_MIN, cb.X_MAX
         w = cb.LANE_W
         pw = cb.PARK_W

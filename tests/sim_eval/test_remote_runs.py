@@ -88,21 +88,25 @@ def test_plugins_run_in_local_workers(specs, tmp_path):
         assert rows(out) == rows(inproc)
 
 
-def test_pkg_factory_runs_in_ray_workers(specs, tmp_path):
+def test_plugins_and_remote_run_in_ray_workers(specs, reference, server, tmp_path):
     pytest.importorskip("ray")
     from sim_eval.backends.ray_backend import import_ray
     ray = import_ray()
     ray.init(num_cpus=1, include_dashboard=False, object_store_memory=128 * 2 ** 20, logging_level="warning")
     try:
-        run_parallel(specs[:1], PolicySpec.of("my-policy"), tmp_path / "ray", backend="ray", workers=1, cfg=CFG,
-                     quiet=True)
-        run_parallel(specs[:1], PolicySpec.of("policies.baselines:LaneAheadPolicy"), tmp_path / "ray2",
+        for name, out in (("my-policy", "ray"), ("policies.baselines:LaneAheadPolicy", "ray2")):
+            run_parallel(specs[:1], PolicySpec.of(name), tmp_path / out, backend="ray", workers=1, cfg=CFG,
+                         quiet=True)
+        run_parallel(specs[:2], PolicySpec.of("remote", options={"url": server.url}), tmp_path / "ray3",
                      backend="ray", workers=1, cfg=CFG, quiet=True)
     finally:
         ray.shutdown()
     run_suite(specs[:1], make_policy("my-policy"), tmp_path / "in", cfg=CFG, quiet=True)
+    run_suite(specs[:1], make_policy("lane-ahead"), tmp_path / "in2", cfg=CFG, quiet=True)
     assert rows(tmp_path / "ray") == rows(tmp_path / "in")
-    assert [r["outcome"] for r in rows(tmp_path / "ray2").values()] != [None]
+    assert rows(tmp_path / "ray2") == rows(tmp_path / "in2")
+    assert rows(tmp_path / "ray3") == {k: v for k, v in reference.items() if k in rows(tmp_path / "ray3")}
+    assert len(rows(tmp_path / "ray3")) == 2
 
 
 # -- the CLI ------------------------------------------------------------------------------------------------
