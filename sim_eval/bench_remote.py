@@ -118,12 +118,14 @@ def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = N
     specs = load_episodes(suite_path(suite), episodes)
     cfg = LoopConfig()
     with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp:
+        local = make_policy(loop_policy, checkpoint=checkpoint)
+        run_suite(specs[:1], local, Path(tmp) / "warm-up", cfg=cfg, quiet=True)   # JIT kernels and caches loaded
         t = time.perf_counter()
-        a = run_suite(specs, make_policy(loop_policy, checkpoint=checkpoint), Path(tmp) / "inprocess", cfg=cfg,
-                      quiet=True)
+        a = run_suite(specs, local, Path(tmp) / "inprocess", cfg=cfg, quiet=True)
         wall_in = time.perf_counter() - t
         with ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
             remote = make_policy("remote", url=srv.url)
+            run_suite(specs[:1], remote, Path(tmp) / "warm-up-remote", cfg=cfg, quiet=True)
             t = time.perf_counter()
             b = run_suite(specs, remote, Path(tmp) / "remote", cfg=cfg, quiet=True)
             wall_rem = time.perf_counter() - t
