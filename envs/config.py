@@ -13,12 +13,14 @@ import types
 import typing
 from typing import Any, Mapping, TypeVar, get_args, get_origin, get_type_hints
 
+from envs.errors import InputError
+
 T = TypeVar("T")
 
 MAX_MAGNITUDE = 1e12   # no number in a config is larger in size: 1e308 is a typo or an attack, not a setting
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A bad configuration value. `path` is like `scenarios[3].landmarks[1].color`."""
 
     def __init__(self, path: str, message: str, source: str | None = None):

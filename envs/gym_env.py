@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs.errors import InputError
 from envs.config import from_dict
 from envs.families import family_module
 from envs.highway import WORLDS
@@ -93,7 +94,7 @@ class GroundingDriveEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"scenario"}
         if unknown:
-            raise ValueError(f"unknown reset option {sorted(unknown)[0]!r}; allowed: scenario")
+            raise InputError(f"unknown reset option {sorted(unknown)[0]!r}; allowed: scenario")
         scenario = options.get("scenario")
         if scenario is None:
             s = int(self.np_random.integers(2**31 - 1))
@@ -101,7 +102,7 @@ class GroundingDriveEnv(gym.Env):
         elif not isinstance(scenario, ScenarioSpec):
             scenario = from_dict(ScenarioSpec, scenario, "scenario")
         if scenario.family != self.family:
-            raise ValueError(f"scenario {scenario.id!r} is of family {scenario.family!r}; this env is {self.family!r}")
+            raise InputError(f"scenario {scenario.id!r} is of family {scenario.family!r}; this env is {self.family!r}")
         if scenario.camera != self.camera_spec:
             scenario = _with_camera(scenario, self.camera_spec)
         self.scenario = scenario

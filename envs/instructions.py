@@ -32,6 +32,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from envs.errors import InputError
 from envs.fastrng import pick
 from envs.vocab import CATEGORIES, COLORS, DEFAULT_PLACE, RELATIONS, SIDES, VEHICLE_CATEGORIES
 
@@ -283,7 +284,7 @@ def template_pattern(template: str) -> re.Pattern:
 
 def _check_phrasing(phrasing: str) -> None:
     if phrasing not in PHRASINGS:
-        raise ValueError(f"unknown phrasing {phrasing!r}; allowed: {', '.join(PHRASINGS)}")
+        raise InputError(f"unknown phrasing {phrasing!r}; allowed: {', '.join(PHRASINGS)}")
 
 
 def _article(det: str, next_word: str) -> str:
@@ -346,7 +347,7 @@ def compose_instruction(verb: str | None, relation: str, descriptor: Descriptor,
     """Instruction text plus which template and phrases made it."""
     _check_phrasing(phrasing)
     if relation not in RELATIONS:
-        raise ValueError(f"unknown relation {relation!r}; allowed: {', '.join(RELATIONS)}")
+        raise InputError(f"unknown relation {relation!r}; allowed: {', '.join(RELATIONS)}")
     if verb is None:
         verb = pick(rng, VERBS[phrasing])
     ti = int(rng.integers(len(TEMPLATES[phrasing])))

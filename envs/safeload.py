@@ -19,12 +19,14 @@ from typing import Any
 
 import yaml
 
+from envs.errors import InputError
+
 MAX_DEPTH = 64            # nested mappings/lists in a scenario file, run.json or a row
 MAX_ALIASES = 1000        # `*name` uses in one YAML document
 MAX_NODES = 200_000       # YAML nodes after expanding aliases (the largest shipped suite: ~20k)
 
 
-class LimitError(ValueError):
+class LimitError(InputError):
     """Input over a parsing limit (one line)."""
 
 

@@ -46,6 +46,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from envs.errors import InputError
 from envs import fastrng
 from envs.camera import Camera
 from envs.families import family_module
@@ -97,7 +98,7 @@ IN_VIEW_MIN_PIXELS = 5e-5
 MIN_REGION_SIDE_PX = 3      # a target's visible mask is at least this wide and tall
 
 
-class GenerationError(ValueError):
+class GenerationError(InputError):
     """No valid sample could be drawn (e.g. at a tiny resolution targets are never clear)."""
 
 
@@ -113,14 +114,14 @@ def check_mix(mix: dict[str, float] | None) -> dict[str, float]:
     out = {t: 0.0 for t in SAMPLE_TYPES}
     for k, v in mix.items():
         if k not in out:
-            raise ValueError(f"unknown sample type {k!r} in the mix; allowed: {', '.join(SAMPLE_TYPES)}")
+            raise InputError(f"unknown sample type {k!r} in the mix; allowed: {', '.join(SAMPLE_TYPES)}")
         v = float(v)
         if not (0.0 <= v <= 1.0) or not math.isfinite(v):
-            raise ValueError(f"mix share {k}={v:g} is out of range; allowed: 0 to 1")
+            raise InputError(f"mix share {k}={v:g} is out of range; allowed: 0 to 1")
         out[k] = v
     total = sum(out.values())
     if abs(total - 1.0) > 1e-6:
-        raise ValueError(f"mix shares sum to {total:g}; they must sum to 1")
+        raise InputError(f"mix shares sum to {total:g}; they must sum to 1")
     return out
 
 
@@ -303,9 +304,9 @@ class SampleGenerator:
         """Sample `index` of `split`. With `copy=False` the arrays live in the
         renderer's buffers and the next sample overwrites them."""
         if split not in SPLIT_CODES:
-            raise ValueError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
+            raise InputError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
         if index < 0:
-            raise ValueError(f"sample index {index} must be >= 0")
+            raise InputError(f"sample index {index} must be >= 0")
         rng = np.random.default_rng([int(seed), SPLIT_CODES[split], int(index)])
         kind = kind or sample_type(index, self.mix)
         family = family or fastrng.weighted_key(rng, self.family_mix)
@@ -444,9 +445,9 @@ def generate_split(split: str, n: int, seed: int = 0, camera: CameraSpec | None 
                    family_mix: dict[str, float] | None = None) -> Iterator[Sample]:
     """Samples start .. start+n-1 of a split, in index order."""
     if split not in SPLIT_CODES:
-        raise ValueError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
+        raise InputError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
     if n <= 0:
-        raise ValueError(f"n={n}: must be a positive integer")
+        raise InputError(f"n={n}: must be a positive integer")
     mix = check_mix(mix)
     camera = camera or DEFAULT_CAMERA
     jobs = ((split, i, seed, camera, mix, family_mix) for i in range(start, start + n))

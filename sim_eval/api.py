@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
 
+from envs.errors import InputError
 from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.registry import make_policy
@@ -20,7 +21,7 @@ from sim_eval.open_loop import EvalSample
 def _policy(policy: Policy | str, checkpoint: str | None = None, options: dict | None = None) -> Policy:
     if isinstance(policy, Policy):
         if checkpoint is not None or options:
-            raise ValueError("give checkpoint/options with a policy name, not with a policy object")
+            raise InputError("give checkpoint/options with a policy name, not with a policy object")
         return policy
     p = make_policy(policy, checkpoint=checkpoint, **(options or {}))
     getattr(p, "health_check", lambda: None)()
@@ -59,11 +60,11 @@ class BenchmarkSamples:
 
     def __post_init__(self):
         if (self.split is None) == (self.data is None):
-            raise ValueError("benchmark_samples: give exactly one of split= or data=")
+            raise InputError("benchmark_samples: give exactly one of split= or data=")
         if self.seed < 0:
-            raise ValueError(f"benchmark_samples: seed {self.seed} must be >= 0")
+            raise InputError(f"benchmark_samples: seed {self.seed} must be >= 0")
         if self.n is not None and self.n <= 0:
-            raise ValueError(f"benchmark_samples: n {self.n} must be positive")
+            raise InputError(f"benchmark_samples: n {self.n} must be positive")
 
     def _open(self):
         from sim_eval.eval_data import eval_samples

@@ -7,7 +7,12 @@ import json
 import os
 import sys
 
+from envs.errors import InputError
 from sim_eval.errors import UserError
+
+# the user's errors: bad input (files, flags, options: InputError and its kinds) and paths that cannot be used
+USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError,
+               NotADirectoryError)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -404,10 +409,9 @@ def main(argv: list[str] | None = None) -> int:
     _quiet_sdl()
     _quiet_libraries()
     args = build_parser().parse_args(argv)
-    from envs.config import ConfigError
     try:
         return int(args.fn(args) or 0)
-    except (UserError, ConfigError, ValueError, OSError) as exc:   # a KeyError or TypeError is a bug: traceback
+    except USER_ERRORS as exc:   # anything else (a KeyError, a ValueError deep in the library) is a bug: traceback
         msg = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
         print(f"sim-eval: error: {msg}", file=sys.stderr)
         return 2

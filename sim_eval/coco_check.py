@@ -18,12 +18,13 @@ from typing import Callable
 
 import numpy as np
 
+from envs.errors import InputError
 from sim_eval.coco_masks import decode_segmentation, mask_box
 
 DECODERS = ("auto", "pycocotools", "sim-eval")
 
 
-class CheckError(ValueError):
+class CheckError(InputError):
     """The directory cannot be checked at all (one-line message)."""
 
 

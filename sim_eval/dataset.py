@@ -74,6 +74,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from envs.errors import InputError
 from envs import samples as _samples
 from envs.samples import (DEFAULT_SIZES, FAMILY_MIX, SPLIT_PHRASING, SPLITS, Sample, check_mix, ordered_map)
 from envs.spec import CameraSpec
@@ -89,7 +90,7 @@ DISTANCE_BINS_M = tuple(range(0, 55, 5))
 ITEM_FIELDS = ("image", "depth", "road", "gt_mask")
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     """A bad dataset request or directory (one-line message)."""
 
 

@@ -2,6 +2,8 @@
 as one line and exits 2. Anything else is a bug and keeps its traceback."""
 from __future__ import annotations
 
+from envs.errors import InputError
 
-class UserError(ValueError):
+
+class UserError(InputError):
     """An error caused by the user's input: printed as one line, exit 2."""

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.errors import InputError
 from envs.families import family_module
 from envs.highway import WORLDS
 from envs.render import Renderer
@@ -16,16 +17,16 @@ from sim_eval.draw import overlay_ground_truth, save_png, side_by_side
 def find_scenario(path: str, scenario_id: str | None) -> ScenarioSpec:
     sf = load_scenario_file(path)
     if not sf.scenarios:
-        raise ValueError(f"{path}: holds no scripted scenarios (only generate: blocks)")
+        raise InputError(f"{path}: holds no scripted scenarios (only generate: blocks)")
     if scenario_id is None:
         if len(sf.scenarios) == 1:
             return sf.scenarios[0]
-        raise ValueError(f"{path}: holds {len(sf.scenarios)} scenarios; pick one with --id "
+        raise InputError(f"{path}: holds {len(sf.scenarios)} scenarios; pick one with --id "
                          f"(known: {', '.join(s.id for s in sf.scenarios)})")
     for s in sf.scenarios:
         if s.id == scenario_id:
             return s
-    raise ValueError(f"{path}: no scenario with id {scenario_id!r}; known: {', '.join(s.id for s in sf.scenarios)}")
+    raise InputError(f"{path}: no scenario with id {scenario_id!r}; known: {', '.join(s.id for s in sf.scenarios)}")
 
 
 def render_scenario(spec: ScenarioSpec, overlay: bool = False, topdown: bool = False) -> tuple[np.ndarray, object]:
@@ -46,9 +47,9 @@ def render_to_file(path: str, scenario_id: str | None, out: str, overlay: bool, 
     spec = find_scenario(path, scenario_id)
     out_path = Path(out)
     if out_path.suffix.lower() not in (".png", ".jpg", ".jpeg"):
-        raise ValueError(f"--out {out}: must end in .png, .jpg or .jpeg")
+        raise InputError(f"--out {out}: must end in .png, .jpg or .jpeg")
     if not out_path.parent.exists():
-        raise ValueError(f"--out {out}: directory {out_path.parent} does not exist")
+        raise InputError(f"--out {out}: directory {out_path.parent} does not exist")
     img, frame = render_scenario(spec, overlay, topdown)
     save_png(out_path, img)
     return {"out": str(out_path), "scenario": spec.id, "frame_type": frame.frame_type,

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from envs.errors import InputError
 from envs.config import to_dict
 from envs.families import family_module
 from envs.families.common import try_region
@@ -256,7 +257,7 @@ def build_suite(name: str) -> list[ScenarioSpec]:
                  "passes_out_of_view", "occluded"]
         plan = [("curbside" if i % 3 else "parking", f"nt:{kinds[i % len(kinds)]}") for i in range(42)]
     else:
-        raise ValueError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
+        raise InputError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
     suite_seed = {"smoke": 1, "core": 2, "goal-reach": 3, "no-target-stress": 4, "parking-reach": 5}[name]
     for i, (fam, typ) in enumerate(plan):
         rng = np.random.default_rng([suite_seed, i])
@@ -312,7 +313,7 @@ def suite_path(name_or_file: str) -> Path:
         return p
     shipped = sorted(p.stem for p in SUITE_DIR.glob("*.yaml"))
     if name_or_file not in shipped:
-        raise ValueError(f"unknown suite {name_or_file!r}; known: {', '.join(shipped)} (or a scenario file path)")
+        raise InputError(f"unknown suite {name_or_file!r}; known: {', '.join(shipped)} (or a scenario file path)")
     return SUITE_DIR / f"{name_or_file}.yaml"
 
 

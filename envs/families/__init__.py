@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from types import ModuleType
 
+from envs.errors import InputError
 from envs.families import curbside, parking
 
 FAMILY_MODULES: dict[str, ModuleType] = {"curbside": curbside, "parking": parking}
@@ -13,4 +14,4 @@ def family_module(name: str) -> ModuleType:
     try:
         return FAMILY_MODULES[name]
     except KeyError:
-        raise ValueError(f"unknown family {name!r}; allowed: {', '.join(FAMILY_MODULES)}") from None
+        raise InputError(f"unknown family {name!r}; allowed: {', '.join(FAMILY_MODULES)}") from None

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from envs.errors import InputError
 from envs.config import ConfigError
 from policies.gennav.config import GennavConfig, config_from_dict, config_to_dict
 
@@ -28,7 +29,7 @@ FORMAT = "sim-eval/gennav"
 VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(InputError):
     """A GENNAV checkpoint cannot be used (message: one line, names the file)."""
 
 

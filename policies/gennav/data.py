@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from envs.errors import InputError
 from policies.gennav.config import ModelConfig
 from policies.gennav.ldpm import crop_patches
 
@@ -79,13 +80,13 @@ def preprocess(cfg: ModelConfig, rgb: np.ndarray, depth: np.ndarray | None, road
     pd = rd = None
     if cfg.depth_on:
         if depth is None:
-            raise ValueError("this GENNAV configuration needs a depth map (depth_source != none)")
+            raise InputError("this GENNAV configuration needs a depth map (depth_source != none)")
         if cfg.depth_source == "sim-noisy":
             depth = degrade_depth(depth, rng or np.random.default_rng(0))
         pd = cv2.resize(pseudo_depth(depth), size, interpolation=cv2.INTER_AREA)
     if cfg.road_on:
         if road is None:
-            raise ValueError("this GENNAV configuration needs a road mask (road_source != none)")
+            raise InputError("this GENNAV configuration needs a road mask (road_source != none)")
         if cfg.road_source == "sim-noisy":
             road = degrade_road(road, rng or np.random.default_rng(0))
         rd = cv2.resize(np.asarray(road, np.uint8) * 255, size, interpolation=cv2.INTER_AREA)
@@ -286,7 +287,7 @@ def prepare_split_stores(out: str | Path, cfg: ModelConfig, splits: dict[str, in
         gen = generate_split(split, n, seed=seed, workers=workers)
         if rects is None:
             if split != "train":
-                raise ValueError("LDPM rectangles need the train split first")
+                raise InputError("LDPM rectangles need the train split first")
             head = list(itertools.islice(gen, min(fit_n, n)))
             rects = fit_rects_from_samples(head, cfg)
             gen = itertools.chain(head, gen)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.errors import InputError
 from envs.fastrng import pick
 from envs.instructions import Descriptor, render_instruction
 from envs.vocab import CATEGORIES, COLORS, RELATIONS, SIDES
@@ -72,7 +73,7 @@ def linear_probe(x_train: np.ndarray, y_train: np.ndarray, n_classes: int, steps
 def run_text_probe(encoder, n_train: int = 3000, n_test: int = 800, seed: int = 0) -> dict:
     """Per slot, probe accuracy (%) on base and on paraphrase wording."""
     if n_train < 10 or n_test < 1:
-        raise ValueError(f"text probe sizes n_train={n_train}, n_test={n_test}; allowed: n_train >= 10, n_test >= 1")
+        raise InputError(f"text probe sizes n_train={n_train}, n_test={n_test}; allowed: n_train >= 10, n_test >= 1")
     rng = np.random.default_rng(seed)
     train = probe_instructions(n_train, "base", rng) + probe_instructions(n_train, "augment", rng)
     tests = {"base": probe_instructions(n_test, "base", rng), "paraphrase": probe_instructions(n_test, "paraphrase", rng)}

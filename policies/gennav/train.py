@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 import torch
 
+from envs.errors import InputError
 from policies.gennav.checkpoint import read_checkpoint, save_checkpoint
 from policies.gennav.config import GennavConfig, config_to_dict
 from policies.gennav.data import TYPES, VAL_MASK_SIZE, Store, overlay_depth
@@ -371,7 +372,7 @@ def build_model(cfg: GennavConfig, train_store: Store, text_items, text_idx) -> 
     if cfg.model.ldpm.enabled:
         rects = np.asarray(train_store.meta["rects"], np.float32)
         if len(rects) != cfg.model.ldpm.n_patches:
-            raise ValueError(f"store has {len(rects)} LDPM patches, config wants {cfg.model.ldpm.n_patches}")
+            raise InputError(f"store has {len(rects)} LDPM patches, config wants {cfg.model.ldpm.n_patches}")
         model.set_ldpm_rects(rects)
     if cfg.model.text.standardize:
         model.text.set_stats(*text_stats(text_items, text_idx))
@@ -381,12 +382,12 @@ def build_model(cfg: GennavConfig, train_store: Store, text_items, text_idx) -> 
 def _check_store(cfg: GennavConfig, store: Store) -> None:
     m = cfg.model
     if tuple(store.meta["input_size"]) != tuple(m.input_size):
-        raise ValueError(f"store {store.root}: input_size {store.meta['input_size']} != config {list(m.input_size)}")
+        raise InputError(f"store {store.root}: input_size {store.meta['input_size']} != config {list(m.input_size)}")
     if m.ldpm.enabled and tuple(store.meta["patch_size"]) != tuple(m.ldpm.patch_size):
-        raise ValueError(f"store {store.root}: patch_size {store.meta['patch_size']} != config "
+        raise InputError(f"store {store.root}: patch_size {store.meta['patch_size']} != config "
                          f"{list(m.ldpm.patch_size)}")
     if store.meta["n_slots"] != m.n_slots or store.meta["n_vertices"] != m.n_vertices:
-        raise ValueError(f"store {store.root}: slots/vertices {store.meta['n_slots']}/{store.meta['n_vertices']} "
+        raise InputError(f"store {store.root}: slots/vertices {store.meta['n_slots']}/{store.meta['n_vertices']} "
                          f"!= config {m.n_slots}/{m.n_vertices}")
 
 
@@ -446,7 +447,7 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     if resume and last.exists():
         blob = read_checkpoint(last, weights_only=False)
         if blob.get("config") != config_to_dict(cfg):
-            raise ValueError(f"{last}: was trained with another config; remove it or use the same --config")
+            raise InputError(f"{last}: was trained with another config; remove it or use the same --config")
         model.load_state_dict(blob["full_state"], strict=True)
         opt.load_state_dict(blob["optimizer"])
         sched.load_state_dict(blob["scheduler"])

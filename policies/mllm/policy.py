@@ -49,6 +49,7 @@ from typing import Any, Mapping
 import cv2
 import numpy as np
 
+from envs.errors import InputError
 from policies.base import Observation, Policy, Prediction, Requirements
 from policies.mllm.cache import ResponseCache, cache_key
 from policies.mllm.client import ChatClient, TransportError
@@ -76,7 +77,7 @@ class MLLMPolicy(Policy):
     def __init__(self, config: MLLMConfig | Mapping[str, Any] | None = None, **options):
         if isinstance(config, MLLMConfig):
             if options:
-                raise ValueError(f"mllm: give either a config or options, not both ({sorted(options)})")
+                raise InputError(f"mllm: give either a config or options, not both ({sorted(options)})")
             cfg = config
         else:
             cfg = config_from_options({**dict(config or {}), **options})
@@ -104,10 +105,10 @@ class MLLMPolicy(Policy):
         try:
             ids = self._client.list_models(timeout=min(self.cfg.timeout_s, 10.0))
         except TransportError as exc:
-            raise ValueError(f"mllm: server check failed: {exc.message}") from None
+            raise InputError(f"mllm: server check failed: {exc.message}") from None
         if not _model_listed(self.cfg.model, ids):
             shown = ", ".join(ids[:12]) + (f", ... ({len(ids)} in all)" if len(ids) > 12 else "")
-            raise ValueError(f"mllm: model {self.cfg.model!r} is not served by {self.cfg.base_url}; "
+            raise InputError(f"mllm: model {self.cfg.model!r} is not served by {self.cfg.base_url}; "
                              f"available: {shown or 'none'}")
 
     # -- prediction --------------------------------------------------------------------------------------------
@@ -195,5 +196,5 @@ def _cacheable(body) -> bool:
 def make_mllm(checkpoint: str | None = None, **options) -> MLLMPolicy:
     """Registry factory: `make_policy("mllm", model=..., base_url=..., format=...)`."""
     if checkpoint is not None:
-        raise ValueError(f"the mllm policy takes no checkpoint (got {checkpoint}); pass --policy-opt model=NAME")
+        raise InputError(f"the mllm policy takes no checkpoint (got {checkpoint}); pass --policy-opt model=NAME")
     return MLLMPolicy(**options)

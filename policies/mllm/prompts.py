@@ -15,6 +15,8 @@ with the instruction stripped of surrounding whitespace. No system message.
 """
 from __future__ import annotations
 
+from envs.errors import InputError
+
 BBOX_PROMPT = (
     "Given an image and a movement instruction, analyze if there is a target region for the movement. "
     "If it exists, identify the region by specifying a bounding box with two points in 2D coordinates. "
@@ -44,7 +46,7 @@ ANSWER_KEY = {"bbox": "bbox", "polygon": "polygon"}
 def prompt_text(fmt: str, instruction: str) -> str:
     """The text part of the user message for `fmt` ("bbox" or "polygon")."""
     if fmt not in PROMPTS:
-        raise ValueError(f"unknown MLLM format {fmt!r}; allowed: bbox, polygon")
+        raise InputError(f"unknown MLLM format {fmt!r}; allowed: bbox, polygon")
     return f"{PROMPTS[fmt]}\n\nInstruction: {str(instruction).strip()}"
 
 

@@ -25,12 +25,14 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Hashable, Iterable, Iterator, Protocol, runtime_checkable
 
+from envs.errors import InputError
+
 DEFAULT_RETRIES = 2          # re-runs of a task whose worker died (so 3 attempts in all)
 
 Task = tuple[Hashable, Any]  # (key, payload)
 
 
-class BackendError(ValueError):
+class BackendError(InputError):
     """A backend that cannot start or run (one-line message, CLI exit 2)."""
 
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Iterable
 
+from envs.errors import InputError
 from sim_eval.backends.base import (DEFAULT_RETRIES, Backend, BackendError, DatasetJob, EpisodeJob, Job, PolicySpec,
                                     SampleJob)
 
@@ -185,7 +186,7 @@ def sample_tasks(data: str | None = None, split: str | None = None, n: int | Non
     directory samples are read by the workers, or by the driver and shipped
     (`ship`: workers that may not see this disk)."""
     if (data is None) == (split is None):
-        raise ValueError("give exactly one of --data DIR or --split S (with --n N --seed K)")
+        raise InputError("give exactly one of --data DIR or --split S (with --n N --seed K)")
     if data is not None:
         from sim_eval.dataset import load_dataset
         from sim_eval.eval_data import item_to_sample

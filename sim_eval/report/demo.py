@@ -17,6 +17,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from envs.errors import InputError
 from sim_eval.report.runs import CLOSED, write_run_info
 
 DEMO_SUITE = Path(__file__).resolve().parent.parent / "suites" / "demo.yaml"
@@ -58,11 +59,11 @@ def write_demo_suite(path: Path = DEMO_SUITE) -> Path:
 def _prepare(out: Path) -> None:
     """An existing OUT is reused only if an earlier demo made it (its runs are replaced)."""
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a directory")
+        raise InputError(f"--out {out}: exists and is not a directory")
     if out.exists() and any(out.iterdir()):
         marker = out / MARKER
         if not marker.exists():
-            raise ValueError(f"--out {out}: exists and was not made by `sim-eval demo`; choose another --out")
+            raise InputError(f"--out {out}: exists and was not made by `sim-eval demo`; choose another --out")
         try:
             old = json.loads(marker.read_text()).get("runs", [])
         except (json.JSONDecodeError, OSError, AttributeError):

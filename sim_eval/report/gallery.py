@@ -23,6 +23,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from envs.errors import InputError
 from sim_eval.draw import GREEN, RED, blend_masks, draw_polygons
 
 
@@ -202,7 +203,7 @@ class SampleSource:
         self._ds = None
         self._index: dict[str, int] | None = None
         if not (self.source.get("data") or self.source.get("split")):
-            raise ValueError("run.json names no sample source (--data or --split)")
+            raise InputError("run.json names no sample source (--data or --split)")
 
     def _dataset(self):
         if self._ds is None:

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from envs.errors import InputError
 from sim_eval.report import charts
 from sim_eval.report.gallery import (Picture, SampleSource, closed_loop_pictures, failure_frame, gallery_frame,
                                      open_loop_picture, png_uri)
@@ -567,12 +568,12 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
         run_dirs = [run_dirs]
     dirs = [Path(d) for d in run_dirs]
     if not dirs:
-        raise ValueError("no run directory given")
+        raise InputError("no run directory given")
     runs = [load_run(d) for d in dirs]
     _unique_names(runs)
     out_path = Path(out) if out is not None else _default_out(dirs)
     if not out_path.parent.exists():
-        raise ValueError(f"{out_path}: directory {out_path.parent} does not exist")
+        raise InputError(f"{out_path}: directory {out_path.parent} does not exist")
     for r in runs:
         log(f"report: {r.path}: {r.kind}, {len(r.rows)} row(s)" + (f", {len(r.skipped)} skipped" if r.skipped else ""))
         for s in r.skipped:

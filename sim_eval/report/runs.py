@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.errors import InputError
 from envs.safeload import LimitError, safe_json, safe_yaml
 
 SCENARIOS_FILE = "scenarios.yaml"
@@ -262,17 +263,17 @@ def load_run(run_dir) -> RunData:
     Raises ValueError (one line) if `run_dir` is not a run directory at all."""
     path = Path(run_dir)
     if not path.is_dir():
-        raise ValueError(f"{run_dir}: no such run directory")
+        raise InputError(f"{run_dir}: no such run directory")
     results = path / RESULTS_FILE
     if not results.exists():
-        raise ValueError(f"{run_dir}: not a run directory (no {RESULTS_FILE})")
+        raise InputError(f"{run_dir}: not a run directory (no {RESULTS_FILE})")
     info, note = read_run_info(path)
     notes = [note] if note else []
     parsed, skipped = [], []
     try:
         lines = results.read_bytes().split(b"\n")
     except OSError as exc:
-        raise ValueError(f"{results}: cannot read ({exc})") from None
+        raise InputError(f"{results}: cannot read ({exc})") from None
     for i, raw in enumerate(lines, 1):
         if not raw.strip():
             continue

@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from envs.errors import InputError
 from sim_eval.report.gallery import EpisodeReplay, frame_gt_polygons, overlay, score_text
 from sim_eval.report.runs import CLOSED, RunData, load_run
 from sim_eval.report.topdown import Minimap
@@ -38,7 +39,7 @@ def video_name(episode_id: str) -> str:
     return f"{safe}-{hashlib.sha256(episode_id.encode('utf-8')).hexdigest()[:8]}.mp4"
 
 
-class VideoError(ValueError):
+class VideoError(InputError):
     """No usable H.264 encoder, or a video could not be written (one line)."""
 
 

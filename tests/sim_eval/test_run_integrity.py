@@ -250,6 +250,28 @@ def test_a_key_error_inside_the_library_is_not_a_user_error(monkeypatch, tmp_pat
               "--no-report", "--quiet"])
 
 
+@pytest.mark.parametrize("exc", [ValueError("bad shape deep in the library"), OSError(5, "I/O error"),
+                                 TypeError("unsupported operand")])
+def test_a_library_bug_keeps_its_traceback_and_user_errors_are_one_line(tmp_path, monkeypatch, capsys, exc):
+    import sim_eval.run as run_mod
+    from envs.errors import InputError
+
+    def broken(*a, **k):
+        raise exc
+    monkeypatch.setattr(run_mod, "run_suite", broken)
+    argv = ["run", "--suite", "smoke", "--policy", "oracle", "--out", str(tmp_path / "r"), "--episodes", "1",
+            "--no-report", "--quiet"]
+    with pytest.raises(type(exc)):
+        main(argv)
+
+    def user(*a, **k):
+        raise InputError("scenarios[0].seed: -1 is out of range; allowed: >= 0")
+    monkeypatch.setattr(run_mod, "run_suite", user)
+    assert main(argv[:5] + ["--out", str(tmp_path / "u")] + argv[7:]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == "sim-eval: error: scenarios[0].seed: -1 is out of range; allowed: >= 0"
+
+
 def test_the_progress_bar_counts_finished_episodes(smoke, tmp_path, monkeypatch):
     import tqdm
 
