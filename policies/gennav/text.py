@@ -81,6 +81,8 @@ class HFTextEncoder(TextEncoder):
         os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
         import torch
         from transformers import AutoModel, AutoTokenizer
+        from transformers.utils import logging as hf_logging
+        hf_logging.disable_progress_bar()        # a "Loading weights" bar on every policy build is noise on stderr
         self.cfg, self.path = cfg, Path(path)
         if not self.path.is_dir():
             raise FileNotFoundError(f"text encoder path {self.path}: not a directory")

@@ -306,3 +306,14 @@ def test_loop_config_from_python_checks_the_timeout(value):
     from envs.config import ConfigError
     with pytest.raises(ConfigError, match="policy_timeout_s"):
         LoopConfig(policy_timeout_s=value)
+
+
+def test_a_quiet_run_and_its_report_print_nothing_on_stderr(tmp_path, capfd):
+    """No library warnings (OpenCV, matplotlib, transformers' loading bars) reach the user."""
+    out = tmp_path / "q"
+    assert main(["run", "--suite", "smoke", "--policy", "gennav", "--out", str(out), "--episodes", "1",
+                 "--quiet", "--json"]) == 0
+    assert capfd.readouterr().err == ""
+    assert main(["report", str(out)]) == 0
+    err = capfd.readouterr().err
+    assert "Warning" not in err and "warn" not in err.lower(), err
