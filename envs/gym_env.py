@@ -115,7 +115,7 @@ class GroundingDriveEnv(gym.Env):
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
-        self.world.step(action)
+        self.world.advance(action)
         self._steps += 1
         obs = self._observe()
         terminated = bool(self.world.vehicle.crashed)

@@ -185,7 +185,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         t4 = time.perf_counter()
         timing["control_ms"] += (t4 - t3) * 1000
         try:
-            world.step(action)
+            world.advance(action)
         except Exception as exc:
             status, error = "sim_error", f"{type(exc).__name__}: {exc}"
             break

@@ -143,7 +143,7 @@ class EpisodeReplay:
                 if world is not None:
                     while done < k:
                         _set_ego(world, self.trajectory[done])
-                        world.step(np.zeros(2, np.float32))
+                        world.advance(np.zeros(2, np.float32))
                         done += 1
                     movers = movers_of(world)
                 pose = tuple(float(v) for v in self.trajectory[k][:3])
