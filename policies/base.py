@@ -37,6 +37,7 @@ class GroundTruth:
     polygons: tuple[np.ndarray, ...]       # visible target polygons, pixels
     mask: np.ndarray | None = None         # union GT mask
     type: str = "no-target"
+    amodal_polygons: tuple[np.ndarray, ...] | None = None   # target regions in view, occlusion ignored (closed loop)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """Baselines: the bounds and trivial answers every table needs.
 
 - `oracle`: the ground-truth polygons (reads GT): the upper bound.
+- `oracle-amodal`: the amodal target polygons, hidden parts too (reads GT).
 - `no-target`: always absent (the paper's trivial answer).
 - `lane-ahead`: always present: a fixed 6 m region in the ego lane ~15 m ahead.
 - `random`: seeded coin flip for existence and a random lane-width region.
@@ -47,6 +48,23 @@ class OraclePolicy(Policy):
         polys = [np.asarray(p, dtype=np.float64) for p in gt.polygons] if gt.exists else []
         return Prediction(1.0 if gt.exists else 0.0, polys, _probs(gt.exists, len(gt.polygons)),
                           mask=gt.mask if gt.exists else None)
+
+
+class OracleAmodalPolicy(Policy):
+    """The amodal target polygons (reads GT): every target region in view,
+    hidden or not; separates what visibility limits from what the controller
+    does. Where no amodal polygons are given (open-loop samples) it answers as
+    `oracle`."""
+
+    name = "oracle-amodal"
+    requirements = Requirements(ground_truth=True)
+
+    def _predict(self, obs: Observation) -> Prediction:
+        gt = obs.ground_truth
+        if gt.amodal_polygons is None:
+            return OraclePolicy._predict(self, obs)
+        polys = [np.asarray(p, dtype=np.float64) for p in gt.amodal_polygons]
+        return Prediction(1.0 if polys else 0.0, polys, _probs(bool(polys), len(polys)))
 
 
 class NoTargetPolicy(Policy):

@@ -328,6 +328,9 @@ def _builtin_entries() -> list[PolicyEntry]:
     return [
         PolicyEntry("oracle", _baseline("OraclePolicy"), "ground-truth polygons (reads GT): the upper bound",
                     reads_ground_truth=True, options=(), **no_ckpt),
+        PolicyEntry("oracle-amodal", _baseline("OracleAmodalPolicy"),
+                    "amodal ground-truth polygons, hidden parts too (reads GT)", reads_ground_truth=True,
+                    options=(), **no_ckpt),
         PolicyEntry("no-target", _baseline("NoTargetPolicy"), "always absent", reads_ground_truth=False,
                     options=(), **no_ckpt),
         PolicyEntry("lane-ahead", _baseline("LaneAheadPolicy"),

@@ -17,12 +17,16 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_validate(args) -> int:
     from envs.scenario_file import validate_files
+    from sim_eval.solvability import file_warnings
     errors = validate_files(args.files)
     for line in errors:
         print(line, file=sys.stderr)
-    if not errors:
-        print(f"ok: {len(args.files)} file(s) valid")
-    return 2 if errors else 0
+    warnings = file_warnings(args.files)   # target episodes no policy can be credited with
+    for line in warnings:
+        print(f"{'error' if args.strict else 'warning'}: {line}", file=sys.stderr)
+    if not errors and not (warnings and args.strict):
+        print(f"ok: {len(args.files)} file(s) valid" + (f" ({len(warnings)} warning(s))" if warnings else ""))
+    return 2 if errors or (warnings and args.strict) else 0
 
 
 def _cmd_render(args) -> int:
@@ -324,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("validate", help="check scenario files (exit 0 if all valid, 2 otherwise)")
     v.add_argument("files", nargs="+")
+    v.add_argument("--strict", action="store_true", help="an unsolvable target episode is an error (exit 2)")
     v.set_defaults(fn=_cmd_validate)
 
     r = sub.add_parser("render", help="render a scripted scenario's first camera frame")

@@ -27,6 +27,7 @@ from sim_eval.evaluate import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
+from sim_eval.solvability import amodal_polygons, check_scene
 
 OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
 STOP_SPEED = 0.5
@@ -112,6 +113,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
         renderer = Renderer(spec.camera, reuse_buffers=True)
+        row.update(check_scene(scene, spec.camera, spec.ego.speed_mps).as_row())   # sim_eval.solvability
     except Exception as exc:
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
                 "frames": [], **timing}
@@ -142,7 +144,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             gt_polys = [p for r in present for p in r.visible_polygons()]
             sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
                                 frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
-                                min((r.distance_m for r in present), default=None))
+                                min((r.distance_m for r in present), default=None),
+                                amodal_polygons(frame) if policy.requirements.ground_truth else None)
             obs, sx, sy = make_observation(sample, policy)
             t1 = time.perf_counter()
             timing["render_ms"] += (t1 - t0) * 1000

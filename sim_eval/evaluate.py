@@ -42,6 +42,7 @@ class EvalSample:
     gt_polygons: list[np.ndarray]
     camera: CameraSpec
     distance_m: float | None = None
+    gt_amodal_polygons: list[np.ndarray] | None = None   # closed loop: regions in view, occlusion ignored
 
     @property
     def gt_exists(self) -> bool:
@@ -67,7 +68,8 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
         sx, sy = W / w, H / h
     gt = None
     if req.ground_truth:
-        gt = GroundTruth(sample.gt_exists, tuple(sample.gt_polygons), sample.gt_mask, sample.type)
+        gt = GroundTruth(sample.gt_exists, tuple(sample.gt_polygons), sample.gt_mask, sample.type,
+                         None if sample.gt_amodal_polygons is None else tuple(sample.gt_amodal_polygons))
     return Observation(sample.instruction, rgb if req.rgb else None, cam, depth, road, gt, sample.id), sx, sy
 
 

@@ -28,6 +28,8 @@ from envs.vocab import CATEGORIES, COLORS, RELATIONS
 
 SUITE_DIR = Path(__file__).parent / "suites"
 SUITES = ("smoke", "core", "no-target-stress", "goal-reach", "parking-reach")
+DEV_DRAW = 0                    # the shipped files: the dev set, for tuning
+TEST_DRAWS = (101, 102, 103)    # the test set: fresh draws, for reporting only (docs/suites.md)
 CAMERA = CameraSpec()           # 1600x900, the paper's resolution
 EGO = EgoSpec(speed_mps=6.0)
 
@@ -219,11 +221,17 @@ def no_target_episode(family: str, rng, kind: str, sid: str, seed: int) -> Scena
                         instruction=text, targets=(), max_steps=150, type="no-target")
 
 
-def _draw(builder, rng, tries: int = 60):
+def _draw(builder, rng, tries: int = 60, solvable: bool = False):
+    """The first spec `builder` makes that lays out (and, with `solvable`, that
+    a forward-driving car can see in time: sim_eval.solvability)."""
     for _ in range(tries):
         spec = builder()
         if spec is not None:
             family_module(spec.family).build_scene(spec)   # must lay out
+            if solvable and spec.targets:
+                from sim_eval.solvability import check_spec
+                if not check_spec(spec).solvable:
+                    continue
             return spec
     raise RuntimeError("could not draw a scenario")
 
@@ -233,7 +241,17 @@ def _reach(i: int) -> str:
     return f"reach:{15 + 45 * (i % 10) / 9:.1f}"
 
 
-def build_suite(name: str) -> list[ScenarioSpec]:
+def draw_episode_id(name: str, draw: int, i: int) -> str:
+    """`core-007` in the shipped draw 0, `core-d101-007` in draw 101: unique across draws."""
+    return f"{name}-{i:03d}" if draw == DEV_DRAW else f"{name}-d{draw}-{i:03d}"
+
+
+def build_suite(name: str, draw: int = DEV_DRAW, limit: int | None = None) -> list[ScenarioSpec]:
+    """Suite `name`, draw `draw` (0: the shipped file's episodes; any other
+    draw: fresh episodes from the same plan, deterministic in the draw, none
+    unsolvable); only the first `limit` episodes when given."""
+    if isinstance(draw, bool) or not isinstance(draw, int) or draw < 0:
+        raise ValueError(f"draw {draw!r}: must be a non-negative integer")
     out: list[ScenarioSpec] = []
     if name == "smoke":
         plan = [("curbside", "single-target"), ("parking", "single-target"), ("curbside", "no-target"),
@@ -258,18 +276,20 @@ def build_suite(name: str) -> list[ScenarioSpec]:
     else:
         raise ValueError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
     suite_seed = {"smoke": 1, "core": 2, "goal-reach": 3, "no-target-stress": 4, "parking-reach": 5}[name]
-    for i, (fam, typ) in enumerate(plan):
-        rng = np.random.default_rng([suite_seed, i])
-        sid = f"{name}-{i:03d}"
-        seed = int(suite_seed * 1000 + i)
+    fresh = draw != DEV_DRAW
+    for i, (fam, typ) in enumerate(plan[:limit]):
+        rng = np.random.default_rng([suite_seed, i] if not fresh else [suite_seed, i, draw])
+        sid = draw_episode_id(name, draw, i)
+        seed = int(draw * 10_000 + suite_seed * 1000 + i)
         if typ == "single-target" or typ == "multi-target":
-            spec = _draw(lambda: target_episode(fam, rng, typ == "multi-target", sid, seed), rng)
+            spec = _draw(lambda: target_episode(fam, rng, typ == "multi-target", sid, seed), rng, solvable=fresh)
         elif typ == "no-target":
             kind = ("absent_color", "absent_category", "wrong_side")[i % 3]
             spec = _draw(lambda: no_target_episode(fam, rng, kind, sid, seed), rng)
         elif typ.startswith("reach:"):
             d = float(typ.split(":")[1])
-            spec = _draw(lambda: target_episode(fam, rng, False, sid, seed, (d - 4.0, d + 4.0)), rng, 200)
+            spec = _draw(lambda: target_episode(fam, rng, False, sid, seed, (d - 4.0, d + 4.0)), rng, 200,
+                         solvable=fresh)
         else:
             kind = typ.split(":")[1]
             spec = _draw(lambda: no_target_episode(fam, rng, kind, sid, seed), rng)

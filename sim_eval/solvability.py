@@ -1,0 +1,112 @@
+"""Solvability of a target episode: can any policy be credited with it?
+
+A closed-loop episode is scored against per-frame ground truth (a region is
+*present* when its landmark's box is at least half inside the image and its
+visible mask covers at least 0.1% of it: envs/render.py). A target region
+that is never present along the approach (hidden by its own landmark, behind
+the start, out of view) cannot be stopped in by a policy that answers from
+what it sees. The check drives the ego's nominal approach (straight ahead in
+its lane from its start pose, poses every `step_m`) and asks for a frame with
+a present region at least a braking distance (start speed, the controller's
+deceleration) before that region's far edge.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from envs.families import family_module
+from envs.render import PRESENT_MASK_FRACTION, Renderer
+from envs.spec import CameraSpec, ScenarioSpec
+from policies.controller import ControllerConfig
+
+STEP_M = 1.0
+MAX_APPROACH_M = 250.0
+
+
+@dataclass(frozen=True)
+class Solvability:
+    """Whether an episode's target can be seen in time; None for a no-target episode."""
+
+    solvable: bool | None
+    reason: str = ""
+    seen_after_m: float | None = None    # distance driven when a region is first present in time
+    braking_m: float | None = None
+
+    def as_row(self) -> dict:
+        return {"solvable": self.solvable, "solvable_reason": self.reason or None}
+
+
+def braking_distance(speed_mps: float, decel_mps2: float | None = None) -> float:
+    a = ControllerConfig().decel_mps2 if decel_mps2 is None else decel_mps2
+    return float(speed_mps) ** 2 / (2.0 * a)
+
+
+def check_scene(scene, camera: CameraSpec, speed_mps: float, decel_mps2: float | None = None,
+                step_m: float = STEP_M) -> Solvability:
+    """The nominal-approach check on a built scene (see the module doc)."""
+    if not scene.regions:
+        return Solvability(None, "")
+    x0, y0, h = scene.ego_start
+    heading = np.array([np.cos(h), np.sin(h)])
+    start = np.array([x0, y0])
+    brake = braking_distance(speed_mps, decel_mps2)
+    far = {r.index: float(((np.asarray(r.polygon) - start) @ heading).max()) for r in scene.regions}
+    last = min(max(far.values()) - brake, MAX_APPROACH_M)
+    if last < 0:
+        return Solvability(False, f"every target region ends behind the start or within the braking distance "
+                                  f"({brake:.1f} m)", None, brake)
+    renderer = Renderer(camera, reuse_buffers=True)
+    for s in np.arange(0.0, last + 1e-9, step_m):
+        x, y = start + s * heading
+        frame = renderer.render(scene, (float(x), float(y), float(h)))
+        if any(r.present and s + brake <= far[r.index] for r in frame.regions):
+            return Solvability(True, "", float(s), brake)
+    return Solvability(False, f"no target region is present in any frame of the approach up to "
+                              f"{brake:.1f} m (braking distance) before it", None, brake)
+
+
+def check_spec(spec: ScenarioSpec, camera: CameraSpec | None = None) -> Solvability:
+    """`check_scene` of a scenario (at its own camera unless `camera` is given)."""
+    if not spec.targets:
+        return Solvability(None, "")
+    scene = family_module(spec.family).build_scene(spec)
+    return check_scene(scene, camera or spec.camera, spec.ego.speed_mps)
+
+
+def check_specs(specs, camera: CameraSpec | None = None) -> list[str]:
+    """One warning line per unsolvable target episode (for `sim-eval validate`)."""
+    out = []
+    for spec in specs:
+        res = check_spec(spec, camera)
+        if res.solvable is False:
+            out.append(f"{spec.id}: not solvable: {res.reason}")
+    return out
+
+
+def file_warnings(paths) -> list[str]:
+    """`FILE: ID: not solvable: why` for each unsolvable scripted episode of
+    the (valid) scenario files (`generate:` blocks are drawn at run time; each
+    run records `solvable` per episode)."""
+    from envs.config import ConfigError
+    from envs.scenario_file import load_scenario_file
+    out = []
+    for p in paths:
+        try:
+            sf = load_scenario_file(str(p))
+        except ConfigError:
+            continue                       # reported as an error by validate_files
+        out += [f"{p}: {line}" for line in check_specs(sf.scenarios)]
+    return out
+
+
+def amodal_polygons(frame, min_fraction: float = PRESENT_MASK_FRACTION) -> list[np.ndarray]:
+    """Amodal image polygons of the target regions in view (occlusion ignored), for `oracle-amodal`."""
+    size = frame.road.size
+    return [np.asarray(r.image_polygon, dtype=np.float64) for r in frame.regions
+            if len(r.image_polygon) >= 3 and int(r.mask_amodal.sum()) >= min_fraction * size]
+
+
+def at_resolution(spec: ScenarioSpec, width: int | None, height: int | None) -> CameraSpec:
+    return spec.camera if not (width and height) else replace(spec.camera, width=width, height=height)
