@@ -297,11 +297,12 @@ def _cmd_eval(args) -> int:
 
 def _cmd_run(args) -> int:
     from sim_eval.closed_loop import LoopConfig
-    from sim_eval.run import format_summary, load_episodes, run_suite
-    from sim_eval.suites import suite_path
+    from sim_eval.run import format_summary, run_suite
+    from sim_eval.draws import load_suite, parse_suite
     parallel = _parallel(args)   # --workers N / --backend ray: checked before anything else
-    path = suite_path(args.suite)
-    specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
+    ref = parse_suite(args.suite, args.draws)    # core, core@7, core@test, --draws 1-5 (sim_eval.draws)
+    specs = load_suite(ref, args.episodes)       # a bad suite file fails here, before any episode
+    args.suite = ref.label                       # the run identity records the suite and its draws
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
                      controller=_controller_config(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
@@ -358,7 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
-    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE")
+    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE;"
+                    " NAME@7 a fresh draw, NAME@test the test draws (docs/suites.md)")
+    rn.add_argument("--draws", default=None, metavar="D", help="run several draws pooled: 1-5, 1,4,9 or test")
     rn.add_argument("--policy", required=True)
     rn.add_argument("--checkpoint", default=None)
     rn.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")

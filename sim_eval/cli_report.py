@@ -93,9 +93,12 @@ def _after_run(orig):
         _check_video(args)
         rc = orig(args)
         from sim_eval.report.runs import CLOSED, write_run_info
+        from sim_eval.draws import split_label
         from sim_eval.suites import suite_path
+        name, draws = split_label(args.suite)      # `core@7`: the builder's file and the draws
         write_run_info(args.out, {"kind": CLOSED, "policy": args.policy, "checkpoint": args.checkpoint,
-                                  "suite": str(suite_path(args.suite)), "episodes": args.episodes,
+                                  "suite": str(suite_path(name)), "draws": list(draws) or None,
+                                  "episodes": args.episodes,
                                   "ground_every": args.ground_every, "command": "run"})
         quiet = args.quiet or args.json
         if args.video:

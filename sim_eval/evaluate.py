@@ -19,6 +19,8 @@ from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation, Policy
 from sim_eval.failures import classify_exception, error_summary, format_errors, meta_error
 from sim_eval.metrics import summarize
+from sim_eval.metrics.intervals import fmt_ci
+from sim_eval.metrics.summary_intervals import merge_intervals, open_intervals
 from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
 from sim_eval.runlog import RowWriter, write_json
 from sim_eval.scoring import failed_row, score
@@ -106,7 +108,7 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
 
 def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
     """summary.json content, computed from rows only."""
-    summary = summarize(rows)
+    summary = merge_intervals(summarize(rows), open_intervals(rows))   # *_ci: 95% intervals
     counts: dict[str, int] = {}
     for r in rows:
         counts[r.get("status", "ok")] = counts.get(r.get("status", "ok"), 0) + 1
@@ -177,28 +179,32 @@ def _fmt(v, digits=2) -> str:
 
 
 def format_table(entries: list[tuple[str, dict]]) -> str:
-    """A table like the paper's Table 1; methods that read ground truth are marked."""
-    head = (f"{'Method':28s} {'msIoU':>7s} {'P@0.1':>7s} {'P@0.2':>7s} {'Acc':>7s} {'gIoU':>7s} {'ms/sample':>10s} "
-            f"{'failed calls':>14s}")
+    """A table like the paper's Table 1, each figure with its 95% interval; methods that read ground truth are marked."""
+    c = lambda s, k: fmt_ci(s.get(k), s.get(f"{k}_ci"), 2)  # noqa: E731
+    head = (f"{'Method':28s} {'msIoU':>23s} {'P@0.1':>23s} {'P@0.2':>23s} {'Acc':>23s} {'gIoU':>23s} "
+            f"{'ms/sample':>10s} {'failed calls':>14s}")
     lines = [head, "-" * len(head)]
     for name, s in entries:
         label = name + (" [reads GT]" if s.get("reads_ground_truth") else "")
         e = s.get("errors") or {}
         failed = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
-        lines.append(f"{label:28s} {_fmt(s.get('msIoU')):>7s} {_fmt(s.get('P@0.1')):>7s} {_fmt(s.get('P@0.2')):>7s} "
-                     f"{_fmt(s.get('accuracy')):>7s} {_fmt(s.get('gIoU')):>7s} {_fmt(s.get('ms_per_sample')):>10s} "
+        lines.append(f"{label:28s} {c(s, 'msIoU'):>23s} {c(s, 'P@0.1'):>23s} {c(s, 'P@0.2'):>23s} "
+                     f"{c(s, 'accuracy'):>23s} {c(s, 'gIoU'):>23s} {_fmt(s.get('ms_per_sample')):>10s} "
                      f"{failed:>14s}")
-    return "\n".join(lines)
+    lines.append(f"{'':28s} N-acc {c(entries[-1][1], 'N-acc') if entries else '-'}, "
+                 f"T-acc {c(entries[-1][1], 'T-acc') if entries else '-'}" if len(entries) == 1 else "")
+    return "\n".join(line for line in lines if line)
 
 
 def format_breakdown(summary: dict) -> str:
-    lines = [f"{'type':16s} {'n':>5s} {'msIoU':>7s} {'P@0.2':>7s} {'Acc':>7s}"]
+    c = lambda s, k: fmt_ci(s.get(k), s.get(f"{k}_ci"), 2)  # noqa: E731
+    lines = [f"{'type':16s} {'n':>5s} {'msIoU':>23s} {'P@0.2':>23s} {'Acc':>23s}"]
     for t, s in (summary.get("by_type") or {}).items():
-        lines.append(f"{t:16s} {s.get('n', 0):>5d} {_fmt(s.get('msIoU')):>7s} {_fmt(s.get('P@0.2')):>7s} "
-                     f"{_fmt(s.get('accuracy')):>7s}")
+        lines.append(f"{t:16s} {s.get('n', 0):>5d} {c(s, 'msIoU'):>23s} {c(s, 'P@0.2'):>23s} "
+                     f"{c(s, 'accuracy'):>23s}")
     for b, s in (summary.get("by_distance") or {}).items():
-        lines.append(f"{'dist ' + b + ' m':16s} {s.get('n', 0):>5d} {_fmt(s.get('msIoU')):>7s} "
-                     f"{_fmt(s.get('P@0.2')):>7s} {'':>7s}")
+        lines.append(f"{'dist ' + b + ' m':16s} {s.get('n', 0):>5d} {c(s, 'msIoU'):>23s} "
+                     f"{c(s, 'P@0.2'):>23s} {'':>23s}")
     lines.append(f"invalid predictions: {summary.get('invalid_predictions', 0)}; status: {summary.get('status_counts')}")
     lines.append(format_errors(summary))
     return "\n".join(lines)

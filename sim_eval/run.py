@@ -13,7 +13,10 @@ from envs.spec import GenerateSpec, ScenarioSpec
 from policies.base import Policy
 from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
 from sim_eval.failures import error_summary, format_errors
+from sim_eval.draws import draw_breakdown
 from sim_eval.metrics import summarize
+from sim_eval.metrics.intervals import fmt_ci, wilson_pct
+from sim_eval.metrics.summary_intervals import closed_group_intervals, frame_intervals
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
 from sim_eval.runlog import RowWriter, write_json
 
@@ -66,7 +69,7 @@ def _group(rows: list[dict]) -> dict:
     target = [r for r in rows if r.get("type") != "no-target"]
     none = [r for r in rows if r.get("type") == "no-target"]
     oc = lambda rs, o: sum(1 for r in rs if r.get("outcome") == o)  # noqa: E731
-    return {
+    return {**closed_group_intervals(rows),
         "n": len(rows),
         "goal_reach_rate": _rate(oc(target, "success"), len(target)),
         "decline_rate": _rate(oc(none, "declined"), len(none)),
@@ -93,6 +96,7 @@ def summarize_episodes(rows: list[dict]) -> dict:
     s["frame_msIoU"] = fs.get("msIoU")
     s["frame_accuracy"] = fs.get("accuracy")
     s["frame_count"] = len(frames)
+    s.update(frame_intervals(rows))
     s["policy_ms_per_frame"] = fs.get("ms_per_sample")
     wall = sum(r.get("wall_s", 0.0) for r in rows)
     s["episodes_per_min"] = None if wall <= 0 else 60.0 * len(rows) / wall
@@ -108,8 +112,10 @@ def summarize_episodes(rows: list[dict]) -> dict:
     for name, lo, hi in REACH_BINS:
         sel = [r for r in rows if r.get("type") != "no-target" and r.get("target_distance_m") is not None
                and lo <= r["target_distance_m"] < hi]
-        s["goal_reach_by_distance"][name] = {"n": len(sel), "goal_reach_rate": _rate(
-            sum(1 for r in sel if r.get("outcome") == "success"), len(sel))}
+        k = sum(1 for r in sel if r.get("outcome") == "success")
+        s["goal_reach_by_distance"][name] = {"n": len(sel), "goal_reach_rate": _rate(k, len(sel)),
+                                             "goal_reach_rate_ci": wilson_pct(k, len(sel))}
+    s.update(draw_breakdown(rows, _group))     # several draws: by_draw and mean_over_draws
     if rows:
         s["policy"] = rows[0].get("policy")
         s["reads_ground_truth"] = bool(rows[0].get("reads_ground_truth"))
@@ -154,9 +160,12 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
 
 def closed_run_info(pol: dict, specs: list, suite) -> dict:
     """run.json fields the report reads, and the run's selection (its episode ids)."""
+    from sim_eval.draws import split_label
     from sim_eval.suites import suite_path
-    return {"checkpoint": pol["checkpoint"], "suite": None if suite is None else str(suite_path(str(suite)).resolve()),
-            "episodes": len(specs), "episode_ids": [s.id for s in specs], "command": "run"}
+    name, draws = split_label(None if suite is None else str(suite))
+    return {"checkpoint": pol["checkpoint"], "suite": None if suite is None else str(suite_path(name).resolve()),
+            "draws": list(draws) or None, "episodes": len(specs), "episode_ids": [s.id for s in specs],
+            "command": "run"}
 
 
 def finish_closed(run, ids: list) -> dict:
@@ -173,18 +182,30 @@ def _f(v, d=1):
 
 
 def format_summary(s: dict) -> str:
+    """The run's table; every rate with its 95% interval, `78.6 [70.1, 85.2]`."""
+    c = lambda g, k, d=1: fmt_ci(g.get(k), g.get(f"{k}_ci"), d)  # noqa: E731
     lines = [f"policy {s.get('policy')}{' [reads GT]' if s.get('reads_ground_truth') else ''}: {s['n']} episodes",
-             f"{'':16s} {'n':>4s} {'reach%':>7s} {'decline%':>9s} {'collide%':>9s} {'falsestop%':>10s} {'dist_m':>7s}"]
+             f"{'':16s} {'n':>4s} {'reach%':>19s} {'decline%':>19s} {'collide%':>17s} {'falsestop%':>17s} "
+             f"{'dist_m':>18s}"]
     rows = [("all", s)] + [(f"family {k}", v) for k, v in s["by_family"].items()] + \
            [(k, v) for k, v in s["by_type"].items() if v["n"]]
     for name, g in rows:
-        lines.append(f"{name:16s} {g['n']:>4d} {_f(g['goal_reach_rate']):>7s} {_f(g['decline_rate']):>9s} "
-                     f"{_f(g['collision_rate']):>9s} {_f(g['false_stop_rate']):>10s} {_f(g['mean_final_distance_m'], 2):>7s}")
+        lines.append(f"{name:16s} {g['n']:>4d} {c(g, 'goal_reach_rate'):>19s} {c(g, 'decline_rate'):>19s} "
+                     f"{c(g, 'collision_rate'):>17s} {c(g, 'false_stop_rate'):>17s} "
+                     f"{c(g, 'mean_final_distance_m', 2):>18s}")
+    if s.get("n_unsolvable"):
+        lines.append(f"unsolvable target episodes: {s['n_unsolvable']} (sim_eval/solvability.py); reach over the "
+                     f"solvable ones {c(s, 'goal_reach_rate_solvable')}")
+    mean = s.get("mean_over_draws")
+    if mean:
+        lines.append(f"mean over draws {mean['draws']}: " + ", ".join(
+            f"{k} {_f(mean[k])} (range {_f(mean[k + '_range'][0])}-{_f(mean[k + '_range'][1])})"
+            for k in ("goal_reach_rate", "decline_rate", "collision_rate") if mean.get(k) is not None))
     lines.append("outcomes: " + ", ".join(f"{k} {v}" for k, v in s["outcomes"].items() if v))
-    lines.append(f"frame msIoU {_f(s['frame_msIoU'])}, frame accuracy {_f(s['frame_accuracy'])} over "
+    lines.append(f"frame msIoU {c(s, 'frame_msIoU')}, frame accuracy {c(s, 'frame_accuracy')} over "
                  f"{s['frame_count']} frames; {_f(s['episodes_per_min'])} episodes/min; time split % {s['time_split']}")
     lines.append(format_errors(s))
     gr = s.get("goal_reach_by_distance", {})
-    lines.append("goal reach by distance: " + ", ".join(f"{k} m {_f(v['goal_reach_rate'])}% (n={v['n']})"
+    lines.append("goal reach by distance: " + ", ".join(f"{k} m {c(v, 'goal_reach_rate')}% (n={v['n']})"
                                                         for k, v in gr.items() if v["n"]))
     return "\n".join(lines)
