@@ -37,6 +37,16 @@ def wilson_pct(k: int, n: int) -> list[float] | None:
     return None if ci is None else [round(100.0 * ci[0], 2), round(100.0 * ci[1], 2)]
 
 
+def resample_chunks(rng: np.random.Generator, n: int, n_boot: int, max_cells: int = 2_000_000):
+    """Bootstrap index arrays (rows of n indices), n_boot rows in all, in chunks of at most ~max_cells."""
+    rows = max(1, min(n_boot, max_cells // max(n, 1)))
+    done = 0
+    while done < n_boot:
+        k = min(rows, n_boot - done)
+        yield rng.integers(0, n, size=(k, n))
+        done += k
+
+
 def bootstrap_mean(values: Sequence[float], n_boot: int = BOOT, seed: int = SEED,
                    level: float = 0.95) -> list[float] | None:
     """Percentile bootstrap interval of the mean of `values` (None if empty); deterministic in `seed`."""
@@ -46,8 +56,7 @@ def bootstrap_mean(values: Sequence[float], n_boot: int = BOOT, seed: int = SEED
     if x.size == 1 or np.all(x == x[0]):
         return [round(float(x[0]), 4), round(float(x[0]), 4)]
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, size=(n_boot, x.size))
-    means = x[idx].mean(axis=1)
+    means = np.concatenate([x[idx].mean(axis=1) for idx in resample_chunks(rng, x.size, n_boot)])
     a = (1.0 - level) / 2
     lo, hi = np.quantile(means, [a, 1.0 - a])
     return [round(float(lo), 4), round(float(hi), 4)]

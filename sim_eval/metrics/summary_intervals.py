@@ -11,7 +11,7 @@ import numpy as np
 
 from .functional import DISTANCE_BINS, K_STEPS, P_THRESHOLDS, SAMPLE_TYPES, as_record, distance_bin, \
     existence_outcome, p_iou, siou_at_k
-from .intervals import BOOT, SEED, bootstrap_mean, wilson_pct
+from .intervals import BOOT, SEED, bootstrap_mean, resample_chunks, wilson_pct
 
 
 def bootstrap_ratio(nums, dens, n_boot: int = BOOT, seed: int = SEED) -> list[float] | None:
@@ -20,9 +20,11 @@ def bootstrap_ratio(nums, dens, n_boot: int = BOOT, seed: int = SEED) -> list[fl
     if num.size == 0 or den.sum() <= 0:
         return None
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, num.size, size=(n_boot, num.size))
-    d = den[idx].sum(axis=1)
-    r = 100.0 * num[idx].sum(axis=1) / np.where(d > 0, d, np.nan)
+    parts = []
+    for idx in resample_chunks(rng, num.size, n_boot):
+        d = den[idx].sum(axis=1)
+        parts.append(100.0 * num[idx].sum(axis=1) / np.where(d > 0, d, np.nan))
+    r = np.concatenate(parts)
     r = r[np.isfinite(r)]
     lo, hi = np.quantile(r, [0.025, 0.975])
     return [round(float(lo), 2), round(float(hi), 2)]
