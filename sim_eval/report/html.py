@@ -87,6 +87,14 @@ def _f(v, d: int = 1) -> str:
     return "-" if v is None else f"{v:.{d}f}"
 
 
+def _c(g: dict, key: str, d: int = 1) -> str:
+    """A figure with its 95% interval (the summary's `KEY_ci`), e.g. `78.6 [70.1, 85.2]`."""
+    v, ci = g.get(key), g.get(f"{key}_ci")
+    if v is None or not ci:
+        return _f(v, d)
+    return f'{v:.{d}f} <small class="ci" title="95% interval">[{ci[0]:.{d}f}, {ci[1]:.{d}f}]</small>'
+
+
 def _table(head: list[str], rows: list[list]) -> str:
     h = "".join(f"<th>{_e(c)}</th>" for c in head)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
@@ -112,11 +120,11 @@ def _failed_calls(s: dict) -> str:
 
 
 def _cl_cells(name: str, g: dict, s: dict | None = None) -> list:
-    cells = [_e(name), g.get("n", 0), _f(g.get("goal_reach_rate")), _f(g.get("decline_rate")),
-             _f(g.get("collision_rate")), _f(g.get("false_stop_rate")), _f(g.get("mean_final_distance_m"), 2),
-             _f(g.get("mean_time_to_goal_s"), 1)]
+    cells = [_e(name), g.get("n", 0), _c(g, "goal_reach_rate"), _c(g, "decline_rate"),
+             _c(g, "collision_rate"), _c(g, "false_stop_rate"), _c(g, "mean_final_distance_m", 2),
+             _c(g, "mean_time_to_goal_s", 1)]
     if s is not None:
-        cells += [_f(s.get("frame_msIoU")), _f(s.get("frame_accuracy")), _f(s.get("episodes_per_min")),
+        cells += [_c(s, "frame_msIoU"), _c(s, "frame_accuracy"), _f(s.get("episodes_per_min")),
                   _failed_calls(s)]
     else:
         cells += ["", "", "", ""]
@@ -126,6 +134,9 @@ def _cl_cells(name: str, g: dict, s: dict | None = None) -> list:
 def closed_loop_tables(runs: list[RunData]) -> str:
     out = [_table(CL_HEAD, [_cl_cells(r.label + (" [reads GT]" if r.summary.get("reads_ground_truth") else ""),
                                       r.summary, r.summary) for r in runs])]
+    out += [f"<p>{_e(r.label)}: {r.summary['n_unsolvable']} target episode(s) not solvable (no target region "
+            f"present in time along the approach); goal reach over the solvable ones "
+            f"{_c(r.summary, 'goal_reach_rate_solvable')} %</p>" for r in runs if r.summary.get("n_unsolvable")]
     rows = []
     for t in ("no-target", "single-target", "multi-target"):
         for r in runs:
@@ -152,9 +163,9 @@ OL_HEAD = ["run", "n", "msIoU", "P@0.1", "P@0.2", "Acc", "gIoU", "cIoU", "N-acc"
 
 
 def _ol_cells(name: str, s: dict) -> list:
-    return [_e(name), s.get("n", 0), _f(s.get("msIoU"), 2), _f(s.get("P@0.1"), 2), _f(s.get("P@0.2"), 2),
-            _f(s.get("accuracy"), 2), _f(s.get("gIoU"), 2), _f(s.get("cIoU"), 2), _f(s.get("N-acc"), 2),
-            _f(s.get("T-acc"), 2), _f(s.get("ms_per_sample"), 2), _failed_calls(s)]
+    return [_e(name), s.get("n", 0), _c(s, "msIoU", 2), _c(s, "P@0.1", 2), _c(s, "P@0.2", 2),
+            _c(s, "accuracy", 2), _c(s, "gIoU", 2), _c(s, "cIoU", 2), _c(s, "N-acc", 2),
+            _c(s, "T-acc", 2), _f(s.get("ms_per_sample"), 2), _failed_calls(s)]
 
 
 def _ol_family(run: RunData) -> dict[str, dict]:
@@ -171,12 +182,12 @@ def open_loop_tables(runs: list[RunData]) -> str:
         for r in runs:
             g = (r.summary.get("by_type") or {}).get(t) or {}
             if g.get("n"):
-                rows.append([_e(f"{t} | {r.label}"), g.get("n"), _f(g.get("msIoU"), 2), _f(g.get("P@0.1"), 2),
-                             _f(g.get("P@0.2"), 2), _f(g.get("accuracy"), 2)])
+                rows.append([_e(f"{t} | {r.label}"), g.get("n"), _c(g, "msIoU", 2), _c(g, "P@0.1", 2),
+                             _c(g, "P@0.2", 2), _c(g, "accuracy", 2)])
     for r in runs:
         for fam, g in _ol_family(r).items():
-            rows.append([_e(f"family {fam} | {r.label}"), g.get("n"), _f(g.get("msIoU"), 2), _f(g.get("P@0.1"), 2),
-                         _f(g.get("P@0.2"), 2), _f(g.get("accuracy"), 2)])
+            rows.append([_e(f"family {fam} | {r.label}"), g.get("n"), _c(g, "msIoU", 2), _c(g, "P@0.1", 2),
+                         _c(g, "P@0.2", 2), _c(g, "accuracy", 2)])
     if rows:
         out.append("<h3>By type and family</h3>" + _table(["group", "n", "msIoU", "P@0.1", "P@0.2", "Acc"], rows))
     conf = [[_e(r.label)] + [(r.summary.get("confusion") or {}).get(c, 0) for c in ("TP", "TN", "FP", "FN")] +
