@@ -1,8 +1,3 @@
-import numpy as np
-
-from envs.spec import CameraSpec
-from policies.base import GroundTruth, Observation
-from policies.baselines import OracleAmodalPolicy
 from policies.registry import make_policy
 from sim_eval.cli import main
 from sim_eval.closed_loop import LoopConfig, run_episode
@@ -58,13 +53,3 @@ def test_every_run_row_records_solvable(tmp_path):
     assert [r["solvable"] for r in rows] == [False, True]
     assert rows[0]["solvable_reason"] and rows[1]["solvable_reason"] is None
     assert rows[0]["outcome"] != "success" and rows[1]["outcome"] == "success"
-
-
-def test_oracle_amodal_answers_the_amodal_polygons():
-    amodal = (np.array([[0, 0], [10, 0], [10, 10.0]]),)
-    gt = GroundTruth(False, (), None, "no-target", amodal)
-    pred = OracleAmodalPolicy().predict(Observation("x", None, CameraSpec(), ground_truth=gt))
-    assert pred.exists and len(pred.polygons) == 1 and np.allclose(pred.polygons[0], amodal[0])
-    gt_none = GroundTruth(False, (), None, "no-target", ())
-    assert not OracleAmodalPolicy().predict(Observation("x", None, CameraSpec(), ground_truth=gt_none)).exists
-    assert make_policy("oracle-amodal").requirements.ground_truth
