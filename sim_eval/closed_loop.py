@@ -27,7 +27,7 @@ from sim_eval.evaluate import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
-from sim_eval.solvability import amodal_polygons, check_scene
+from sim_eval.solvability import amodal_polygons, row_fields
 
 OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
 STOP_SPEED = 0.5
@@ -113,7 +113,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
         renderer = Renderer(spec.camera, reuse_buffers=True)
-        row.update(check_scene(scene, spec.camera, spec.ego.speed_mps).as_row())   # sim_eval.solvability
+        row.update(row_fields(scene, spec.camera, spec.ego.speed_mps))   # sim_eval.solvability
     except Exception as exc:
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
                 "frames": [], **timing}

@@ -67,6 +67,14 @@ def check_scene(scene, camera: CameraSpec, speed_mps: float, decel_mps2: float |
                               f"{brake:.1f} m (braking distance) before it", None, brake)
 
 
+def row_fields(scene, camera: CameraSpec, speed_mps: float) -> dict:
+    """`solvable` and `solvable_reason` for a run's row; a check that fails leaves `solvable` null."""
+    try:
+        return check_scene(scene, camera, speed_mps).as_row()
+    except Exception as exc:  # noqa: BLE001 - the episode still runs; the row says why there is no answer
+        return {"solvable": None, "solvable_reason": f"check failed: {type(exc).__name__}: {exc}"}
+
+
 def check_spec(spec: ScenarioSpec, camera: CameraSpec | None = None) -> Solvability:
     """`check_scene` of a scenario (at its own camera unless `camera` is given)."""
     if not spec.targets:
