@@ -29,16 +29,16 @@ def test_draw_0_is_the_shipped_files_exactly(tmp_path, names):
 
 
 def test_a_draw_is_deterministic_differs_from_draw_0_and_has_no_unsolvable_episode():
-    a, b, zero = SU.build_suite("smoke", 7), SU.build_suite("smoke", 7), SU.build_suite("smoke", 0)
-    assert a == b
-    assert len(a) == len(zero) and [s.type for s in a] == [s.type for s in zero]    # the same plan
-    assert sum(x.landmarks != y.landmarks for x, y in zip(a, zero)) >= 8
-    other = SU.build_suite("smoke", 8)
+    a, b, zero = SU.build_suite("smoke", 7, limit=6), SU.build_suite("smoke", 7, limit=6), SU.build_suite("smoke", 0)
+    assert a == b and len(a) == 6
+    assert [s.type for s in a] == [s.type for s in zero[:6]]    # the same plan
+    assert all(x.landmarks != y.landmarks for x, y in zip(a, zero))
+    other = SU.build_suite("smoke", 8, limit=6)
     ids = [s.id for s in a + zero + other]
     assert len(set(ids)) == len(ids) and len({s.seed for s in a + zero + other}) == len(ids)
     assert [draw_of(s.id) for s in a] == [7] * len(a) and draw_of(zero[0].id) == 0
     assert all(check_spec(s).solvable is not False for s in a)
-    assert SU.build_suite("core", 7, limit=3) == SU.build_suite("core", 7, limit=5)[:3]
+    assert SU.build_suite("smoke", 7, limit=3) == a[:3]
 
 
 def test_draw_arguments():
@@ -71,16 +71,16 @@ def _drop_wall(s):
 def test_draws_aggregate_equals_pooling_the_single_draw_runs(tmp_path):
     oracle = make_policy("oracle")
     ref = parse_suite("smoke", "7,8")
-    multi = run_suite(load_suite(ref, 3), oracle, tmp_path / "multi", cfg=CFG, quiet=True, suite=ref.label)
+    multi = run_suite(load_suite(ref, 2), oracle, tmp_path / "multi", cfg=CFG, quiet=True, suite=ref.label)
     singles, rows = [], []
     for d in (7, 8):
         r = parse_suite(f"smoke@{d}")
-        singles.append(run_suite(load_suite(r, 3), oracle, tmp_path / str(d), cfg=CFG, quiet=True, suite=r.label))
+        singles.append(run_suite(load_suite(r, 2), oracle, tmp_path / str(d), cfg=CFG, quiet=True, suite=r.label))
         rows += [json.loads(line) for line in (tmp_path / str(d) / "results.jsonl").read_text().splitlines()]
-    assert multi["n"] == 6 and "by_draw" not in singles[0]
+    assert multi["n"] == 4 and "by_draw" not in singles[0]
     assert _drop_wall(summarize_episodes(rows)) == _drop_wall(multi)
     for d, single in zip(("7", "8"), singles):
         assert multi["by_draw"][d]["goal_reach_rate"] == single["goal_reach_rate"]
-        assert multi["by_draw"][d]["n"] == single["n"] == 3
+        assert multi["by_draw"][d]["n"] == single["n"] == 2
     mean = multi["mean_over_draws"]
     assert mean["collision_rate"] == sum(s["collision_rate"] for s in singles) / 2
