@@ -62,3 +62,13 @@ def test_compare_refuses_runs_of_other_episodes_in_one_line(tmp_path, capsys):
     with pytest.raises(UserError, match="not the same episodes"):
         compare_rows({"x": _row(0, "no-target", "declined")}, {"x": _row(0, "single-target", "success")})
     assert main(["compare", str(ra), str(tmp_path / "nope")]) == 2
+
+
+def test_compare_prints_a_table_and_the_changed_episodes(tmp_path, capsys):
+    a, b = _runs()
+    assert main(["compare", str(_write(tmp_path, "a", a)), str(_write(tmp_path, "b", b))]) == 0
+    out = capsys.readouterr().out
+    assert "paired comparison over 18 episodes" in out and "changed episodes: 12" in out
+    reach = next(line for line in out.splitlines() if line.startswith("reach"))
+    assert reach.split()[1:5] == ["12", "8", "0", "4"] and reach.split()[-1] == f"{2 / 2 ** 8:.4f}"
+    assert "ep-11" in out and "collision -> missed" in out
