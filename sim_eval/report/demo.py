@@ -89,16 +89,18 @@ def _gennav(checkpoint: str | None, log):
 
 def format_comparison(summaries: list[tuple[str, dict]]) -> str:
     """One line per policy: the closed-loop headline numbers."""
+    from sim_eval.metrics.intervals import fmt_ci
     f = lambda v, d=1: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
-    head = (f"{'policy':22s} {'n':>3s} {'reach%':>7s} {'decline%':>9s} {'collide%':>9s} {'falsestop%':>10s} "
+    c = lambda s, k: fmt_ci(s.get(k), s.get(f"{k}_ci"))  # noqa: E731  (with the 95% interval)
+    head = (f"{'policy':22s} {'n':>3s} {'reach%':>19s} {'decline%':>19s} {'collide%':>17s} {'falsestop%':>17s} "
             f"{'dist_m':>7s} {'frame msIoU':>11s} {'ep/min':>7s} {'failed calls':>13s}")
     lines = [head, "-" * len(head)]
     for name, s in summaries:
         label = name + (" [reads GT]" if s.get("reads_ground_truth") else "")
         e = s.get("errors") or {}
         failed = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
-        lines.append(f"{label:22s} {s.get('n', 0):>3d} {f(s.get('goal_reach_rate')):>7s} {f(s.get('decline_rate')):>9s} "
-                     f"{f(s.get('collision_rate')):>9s} {f(s.get('false_stop_rate')):>10s} "
+        lines.append(f"{label:22s} {s.get('n', 0):>3d} {c(s, 'goal_reach_rate'):>19s} {c(s, 'decline_rate'):>19s} "
+                     f"{c(s, 'collision_rate'):>17s} {c(s, 'false_stop_rate'):>17s} "
                      f"{f(s.get('mean_final_distance_m'), 2):>7s} {f(s.get('frame_msIoU')):>11s} "
                      f"{f(s.get('episodes_per_min')):>7s} "
                      f"{failed:>13s}")

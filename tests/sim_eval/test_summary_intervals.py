@@ -1,5 +1,6 @@
 from sim_eval.evaluate import summarize_rows
 from sim_eval.metrics.intervals import wilson_pct
+from sim_eval.report.demo import format_comparison
 from sim_eval.report.html import closed_loop_tables
 from sim_eval.report.runs import RunData
 from sim_eval.run import format_summary, summarize_episodes
@@ -35,6 +36,7 @@ def test_closed_loop_summary_carries_wilson_and_bootstrap_intervals():
     assert summarize_episodes(ROWS) == s                                   # seeded: deterministic
     text = format_summary(s)
     assert f"70.0 [{wilson_pct(7, 10)[0]:.1f}, {wilson_pct(7, 10)[1]:.1f}]" in text and "unsolvable" in text
+    assert f"70.0 [{wilson_pct(7, 10)[0]:.1f}," in format_comparison([("p", s)])    # the demo's table
     page = closed_loop_tables([RunData(path=None, name="r", kind="closed-loop", rows=ROWS, summary=s)])
     assert f'70.0 <small class="ci" title="95% interval">[{wilson_pct(7, 10)[0]:.1f}' in page
     assert "not solvable" in page
