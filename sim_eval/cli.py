@@ -22,12 +22,16 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_validate(args) -> int:
     from envs.scenario_file import validate_files
+    from sim_eval.solvability import file_warnings
     errors = validate_files(args.files)
     for line in errors:
         print(line, file=sys.stderr)
-    if not errors:
-        print(f"ok: {len(args.files)} file(s) valid")
-    return 2 if errors else 0
+    warnings = file_warnings(args.files)   # target episodes no policy can be credited with
+    for line in warnings:
+        print(f"{'error' if args.strict else 'warning'}: {line}", file=sys.stderr)
+    if not errors and not (warnings and args.strict):
+        print(f"ok: {len(args.files)} file(s) valid" + (f" ({len(warnings)} warning(s))" if warnings else ""))
+    return 2 if errors or (warnings and args.strict) else 0
 
 
 def _cmd_render(args) -> int:
@@ -298,11 +302,12 @@ def _cmd_eval(args) -> int:
 
 def _cmd_run(args) -> int:
     from sim_eval.closed_loop import LoopConfig
-    from sim_eval.run import format_summary, load_episodes, run_suite
-    from sim_eval.suites import suite_path
+    from sim_eval.run import format_summary, run_suite
+    from sim_eval.draws import load_suite, parse_suite
     parallel = _parallel(args)   # --workers N / --backend ray: checked before anything else
-    path = suite_path(args.suite)
-    specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
+    ref = parse_suite(args.suite, args.draws)    # core, core@7, core@test, --draws 1-5 (sim_eval.draws)
+    specs = load_suite(ref, args.episodes)       # a bad suite file fails here, before any episode
+    args.suite = ref.label                       # the run identity records the suite and its draws
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
                      controller=_controller_config(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
@@ -329,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("validate", help="check scenario files (exit 0 if all valid, 2 otherwise)")
     v.add_argument("files", nargs="+")
+    v.add_argument("--strict", action="store_true", help="an unsolvable target episode is an error (exit 2)")
     v.set_defaults(fn=_cmd_validate)
 
     r = sub.add_parser("render", help="render a scripted scenario's first camera frame")
@@ -358,7 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
-    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE")
+    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE;"
+                    " NAME@7 a fresh draw, NAME@test the test draws (docs/suites.md)")
+    rn.add_argument("--draws", default=None, metavar="D", help="run several draws pooled: 1-5, 1,4,9 or test")
     rn.add_argument("--policy", required=True)
     rn.add_argument("--checkpoint", default=None)
     rn.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")
@@ -400,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sim_eval.cli_policies import register as register_policies
     register_policies(sub, b)
     from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
+    from sim_eval.cli_compare import register as register_compare; register_compare(sub)  # noqa: E702
     return p
 
 
