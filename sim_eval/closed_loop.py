@@ -25,6 +25,7 @@ from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.open_loop import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
+from sim_eval.metrics.temporal import episode_temporal
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
 
@@ -129,6 +130,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     hard = False                        # a call raised: the episode ended there
     last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])
     t_goal = None
+    commit_step = None                  # the control step the controller committed (latched)
     step = 0
     for step in range(spec.max_steps):
         v = world.vehicle
@@ -182,6 +184,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             timing["control_ms"] += (time.perf_counter() - t2) * 1000
         t3 = time.perf_counter()
         action = ctrl.act(ego, speed)
+        if commit_step is None and ctrl.state.latched:
+            commit_step = step
         t4 = time.perf_counter()
         timing["control_ms"] += (t4 - t3) * 1000
         try:
@@ -231,9 +235,11 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         "final_speed_mps": round(float(v.speed), 3), "crashed": bool(v.crashed),
         "target_distance_m": _initial_target_distance(scene),
         "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
-        "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions],
+        "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions], "commit_step": commit_step,
         "wall_s": round(time.perf_counter() - t_start, 4), **{k: round(val, 3) for k, val in timing.items()},
     })
+    row["temporal"] = episode_temporal(frames, trajectory, goal_trace, row["regions"], spec.camera, commit_step,
+                                       dt, etype == "no-target").to_dict()
     return row
 
 

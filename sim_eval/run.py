@@ -14,6 +14,7 @@ from policies.base import Policy
 from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
 from sim_eval.failures import error_summary, format_errors
 from sim_eval.metrics import summarize
+from sim_eval.metrics.temporal import summarize_temporal
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
 from sim_eval.runlog import RowWriter, write_json
 
@@ -110,6 +111,7 @@ def summarize_episodes(rows: list[dict]) -> dict:
                and lo <= r["target_distance_m"] < hi]
         s["goal_reach_by_distance"][name] = {"n": len(sel), "goal_reach_rate": _rate(
             sum(1 for r in sel if r.get("outcome") == "success"), len(sel))}
+    s["temporal"] = summarize_temporal(rows)
     if rows:
         s["policy"] = rows[0].get("policy")
         s["reads_ground_truth"] = bool(rows[0].get("reads_ground_truth"))
