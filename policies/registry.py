@@ -317,6 +317,16 @@ REMOTE_OPTIONS = (
     Option("batch", bool, True, help="send predict_batch as one infer_batch call"),
 )
 
+NOISY_ORACLE_OPTIONS = (
+    Option("jitter_px", float, 0.0, 0.0, 500.0, help="Gaussian vertex jitter, pixels (std)"),
+    Option("dilate_px", int, 0, -200, 200, help="dilate the GT region by this many pixels (negative: erode)"),
+    Option("drop_p", float, 0.0, 0.0, 1.0, help="probability a frame is dropped (absent answer)"),
+    Option("flip_p", float, 0.0, 0.0, 1.0, help="probability the existence answer is flipped"),
+    Option("fp_region", float, 0.0, 0.0, 200.0,
+           help="metres ahead of a constant lane region answered on frames without the target (0: none)"),
+    Option("seed", int, 0, 0, 2**63 - 1),
+)
+
 
 def _mllm_options() -> tuple[Option, ...] | None:
     return None   # MLLMConfig validates its own fields (types, ranges, unknown keys)
@@ -338,6 +348,9 @@ def _builtin_entries() -> list[PolicyEntry]:
         PolicyEntry("gt-existence+lane", _baseline("GTExistenceLanePolicy"),
                     "oracle existence (reads GT) with the fixed lane region", reads_ground_truth=True,
                     options=(), **no_ckpt),
+        PolicyEntry("noisy-oracle", "policies.noisy_oracle:NoisyOraclePolicy",
+                    "the oracle (reads GT) with seeded jitter, dilation, dropped and flipped frames, false positives",
+                    reads_ground_truth=True, options=NOISY_ORACLE_OPTIONS, **no_ckpt),
         PolicyEntry("gennav", _gennav("gennav"), "GENNAV, fast default (shipped checkpoint)", source=b,
                     reads_ground_truth=False, options=GENNAV_OPTIONS),
         PolicyEntry("gennav-paper", _gennav("gennav-paper"), "GENNAV, paper-faithful configuration", source=b,

@@ -83,7 +83,9 @@ def _policy(args):
 def _key_values(items, flag: str) -> dict:
     """Repeated `FLAG KEY=VALUE` arguments as a dict (values parsed as int, float, bool or text)."""
     opts = {}
-    for kv in items or []:
+    # `KEY=VALUE,KEY=VALUE` in one flag too (when every comma-separated piece is a KEY=VALUE)
+    items = [p for kv in items or [] for p in (kv.split(",") if all("=" in q for q in kv.split(",")) else [kv])]
+    for kv in items:
         if "=" not in kv:
             raise UserError(f"{flag} {kv!r}: expected KEY=VALUE")
         k, v = kv.split("=", 1)

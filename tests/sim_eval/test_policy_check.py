@@ -66,7 +66,7 @@ def test_a_good_policy_is_clean(samples):
     assert report.calls >= 12 and report.ms_per_call_p50 is not None
 
 
-@pytest.mark.parametrize("name", ["oracle", "no-target", "lane-ahead", "random", "gt-existence+lane", "gennav",
+@pytest.mark.parametrize("name", ["oracle", "noisy-oracle", "no-target", "lane-ahead", "random", "gt-existence+lane", "gennav",
                                   "gennav-paper", "my-policy"])
 def test_every_builtin_and_the_example_plugin_pass(samples, name):
     report = check_policy(make_policy(name), samples=samples)

@@ -150,3 +150,17 @@ def test_every_closed_loop_row_carries_its_temporal_metrics():
     assert t["stability"] > 0.7 and t["exist_flips"] == 0 and t["time_to_correct_s"] == 0.0
     assert t["commit_latency_groundings"] >= 1
     assert summarize_episodes([row])["temporal"]["stability"] == t["stability"]
+
+
+def test_temporal_metrics_tell_the_oracle_from_a_noisy_one():
+    from policies.registry import make_policy
+    from sim_eval.closed_loop import LoopConfig, run_episode
+    from sim_eval.run import load_episodes
+    from sim_eval.suites import suite_path
+    spec = load_episodes(suite_path("smoke"), 1)[0]
+    cfg = LoopConfig(camera_width=320, camera_height=180)
+    clean = run_episode(spec, make_policy("oracle"), cfg)["temporal"]
+    noisy = run_episode(spec, make_policy("noisy-oracle", jitter_px=6.0, flip_p=0.3), cfg)["temporal"]
+    assert noisy["exist_flips"] > clean["exist_flips"] == 0
+    assert noisy["stability"] < clean["stability"]
+    assert noisy["longest_wrong_run"] > clean["longest_wrong_run"]
