@@ -94,6 +94,24 @@ class TargetSpec:
         _choice(path, "relation", self.relation, RELATIONS)
 
 
+PAIR_ROLES = ("target", "attribute", "relation")
+
+
+@dataclass(frozen=True)
+class PairSpec:
+    """Paired counterfactual episodes: the group (one scene) and this episode's role in it:
+    the target episode, its no-target twin with one landmark attribute changed, or its twin
+    with another relation to the same landmark."""
+
+    id: str
+    role: str = "target"
+
+    def _validate(self, path: str) -> None:
+        _choice(path, "role", self.role, PAIR_ROLES)
+        if not self.id:
+            raise ConfigError(f"{path}.id", "must be a non-empty string")
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
     id: str
@@ -107,6 +125,7 @@ class ScenarioSpec:
     targets: tuple[TargetSpec, ...] = ()
     max_steps: int = 150
     type: str | None = None  # optional label: no-target | single-target | multi-target
+    pair: PairSpec | None = None  # optional: paired counterfactual episodes (sim_eval.metrics.paired)
 
     def _validate(self, path: str) -> None:
         _choice(path, "family", self.family, FAMILIES)

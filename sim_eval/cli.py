@@ -355,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
-    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE")
+    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | paired | FILE")
     rn.add_argument("--policy", required=True)
     rn.add_argument("--checkpoint", default=None)
     rn.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")

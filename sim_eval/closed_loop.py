@@ -105,6 +105,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     etype = scenario_type(spec)
     row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
            "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth)}
+    if spec.pair is not None:
+        row["pair"] = {"id": spec.pair.id, "role": spec.pair.role}
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
     try:

@@ -14,6 +14,7 @@ from policies.base import Policy
 from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
 from sim_eval.failures import error_summary, format_errors
 from sim_eval.metrics import summarize
+from sim_eval.metrics.paired import paired_summary
 from sim_eval.metrics.temporal import summarize_temporal
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
 from sim_eval.runlog import RowWriter, write_json
@@ -112,6 +113,8 @@ def summarize_episodes(rows: list[dict]) -> dict:
         s["goal_reach_by_distance"][name] = {"n": len(sel), "goal_reach_rate": _rate(
             sum(1 for r in sel if r.get("outcome") == "success"), len(sel))}
     s["temporal"] = summarize_temporal(rows)
+    if any(r.get("pair") for r in rows):
+        s["paired"] = paired_summary(rows)
     if rows:
         s["policy"] = rows[0].get("policy")
         s["reads_ground_truth"] = bool(rows[0].get("reads_ground_truth"))
@@ -186,6 +189,16 @@ def format_summary(s: dict) -> str:
     lines.append(f"frame msIoU {_f(s['frame_msIoU'])}, frame accuracy {_f(s['frame_accuracy'])} over "
                  f"{s['frame_count']} frames; {_f(s['episodes_per_min'])} episodes/min; time split % {s['time_split']}")
     lines.append(format_errors(s))
+    t = s.get("temporal") or {}
+    if t.get("n"):
+        lines.append(f"temporal: stability {_f(t.get('stability'), 3)}, drift {_f(t.get('drift_m_per_m'), 3)} m/m, "
+                     f"flips {_f(t.get('exist_flips'), 2)}, commit latency {_f(t.get('commit_latency_s'), 2)} s, "
+                     f"retargets {_f(t.get('retargets'), 2)}")
+    if s.get("paired"):
+        p = s["paired"]
+        lines.append("paired (both correct): " + ", ".join(f"{k} {_f(p[k]['both_correct_rate'])}% (n={p[k]['pairs']})"
+                                                           for k in ("attribute", "relation"))
+                     + f", all three {_f(p['all_correct_rate'])}%")
     gr = s.get("goal_reach_by_distance", {})
     lines.append("goal reach by distance: " + ", ".join(f"{k} m {_f(v['goal_reach_rate'])}% (n={v['n']})"
                                                         for k, v in gr.items() if v["n"]))
