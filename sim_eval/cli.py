@@ -397,6 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     from sim_eval.cli_policies import register as register_policies
     register_policies(sub, b)
     from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
+    from sim_eval.correlate import register as register_correlate
+    register_correlate(sub)
     return p
 
 
