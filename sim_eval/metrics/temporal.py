@@ -198,7 +198,7 @@ def retargets(goal_trace: list, radius: float = RETARGET_M) -> int:
     return int((np.hypot(*np.diff(xy, axis=0).T) > radius).sum())
 
 
-def _point_polygon_distance(p: np.ndarray, poly: np.ndarray) -> float:
+def point_polygon_distance(p: np.ndarray, poly: np.ndarray) -> float:
     """0 inside the polygon, else the distance to its boundary."""
     x, y = p
     xs, ys = poly[:, 0], poly[:, 1]
@@ -225,7 +225,7 @@ def goal_error_by_distance(goal_trace: list, trajectory: list, regions: list) ->
             continue
         ego = np.asarray(trajectory[step][:2], dtype=float)
         dist = min(float(np.hypot(*(c - ego))) for c in centres)
-        err = min(_point_polygon_distance(np.array([gx, gy], dtype=float), p) for p in polys)
+        err = min(point_polygon_distance(np.array([gx, gy], dtype=float), p) for p in polys)
         name = next(n for n, lo, hi in GOAL_ERROR_BINS if lo <= dist < hi)
         acc.setdefault(name, []).append(err)
     return {n: round(float(np.mean(acc[n])), 3) for n, _, _ in GOAL_ERROR_BINS if n in acc}

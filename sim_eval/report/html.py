@@ -21,6 +21,7 @@ from sim_eval.report.gallery import (Picture, SampleSource, closed_loop_pictures
                                      open_loop_picture, png_uri)
 from sim_eval.report.runs import CLOSED, OPEN, RunData, load_run
 from sim_eval.report.topdown import RUN_COLORS, trajectory_png
+from sim_eval.report.timeline import timeline_png
 
 CLOSED_FAILURES = ("wrong_stop", "missed", "false_stop", "collision", "offroad", "timeout", "policy_error",
                    "sim_error")
@@ -453,10 +454,23 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
         except Exception as exc:  # noqa: BLE001
             pics.problems.append(f"{sid}: trajectory plot failed ({type(exc).__name__}: {exc})")
             body = f"<div class='muted'>no plot: {_e(exc)}</div>"
+        body += _timelines(entries, pics)
         tfigs.append(f'<figure class="traj" id="traj-{_e(sid)}">{body}<figcaption><b>{_e(sid)}</b> '
                      f'{_tag(first.get("family"))}{_tag(first.get("type"))} {_instr(first)}</figcaption></figure>')
     t.append(f"<div class='grid'>{''.join(tfigs)}</div>")
     return "\n".join(g), "\n".join(f), "\n".join(t)
+
+
+def _timelines(entries: list, pics: _Pictures) -> str:
+    """Each run's timeline of the episode (existence, IoU, goal error, commit)."""
+    out = []
+    for label, row, _ in entries:
+        try:
+            png = timeline_png(row, f"{label}: {row.get('outcome') or row.get('status')}")
+            out.append(_img(png_uri(png), f"timeline {row.get('id')} {label}"))
+        except Exception as exc:  # noqa: BLE001
+            pics.problems.append(f"{row.get('id')}: timeline failed ({type(exc).__name__}: {exc})")
+    return "".join(out)
 
 
 def _open_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int) -> tuple[str, str]:
