@@ -168,22 +168,28 @@ def scatter_png(points: list[PolicyPoint], rows: list[Correlation], path: str | 
     import matplotlib
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(3.0 * len(OPEN_METRICS), 2.6 * len(CLOSED_METRICS)), dpi=80)
+    fig = Figure(figsize=(2.6 * len(OPEN_METRICS) + 2.6, 2.3 * len(CLOSED_METRICS)), dpi=80)
     by = {(c.open_metric, c.closed_metric): c for c in rows}
+    colours = [f"C{i % 10}" for i in range(len(points))]
+    markers = "os^Dv<>P*X"
     for i, cm in enumerate(CLOSED_METRICS):
         for j, om in enumerate(OPEN_METRICS):
             ax = fig.add_subplot(len(CLOSED_METRICS), len(OPEN_METRICS), i * len(OPEN_METRICS) + j + 1)
-            for p in points:
+            for k, p in enumerate(points):
                 a, b = p.open.get(om), p.closed.get(cm)
                 if a is not None and b is not None:
-                    ax.scatter([a], [b], s=18)
-                    ax.annotate(p.label, (a, b), fontsize=6, xytext=(2, 2), textcoords="offset points")
+                    ax.scatter([a], [b], s=22, color=colours[k], marker=markers[(k // 10) % len(markers)],
+                               label=p.label if (i, j) == (0, 0) else None)
             c = by[(om, cm)]
             ax.set_title(f"rho {_f(c.spearman)}  r {_f(c.pearson)}", fontsize=8)
+            ax.set_xlim(-5, 105)
+            ax.set_ylim(-5, 105)
             ax.set_xlabel(om, fontsize=8)
             ax.set_ylabel(cm, fontsize=8)
             ax.tick_params(labelsize=7)
-    fig.tight_layout()
+            ax.grid(True, lw=0.3, alpha=0.6)
+    fig.legend(fontsize=7, frameon=False, loc="center right")
+    fig.tight_layout(rect=(0, 0, len(OPEN_METRICS) * 2.6 / (len(OPEN_METRICS) * 2.6 + 2.6), 1))
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format="png")
