@@ -29,7 +29,7 @@ def timeline_png(row: dict, title: str | None = None) -> bytes:
     fig = _figure(6.4, 2.4)
     ax = fig.add_subplot(1, 1, 1)
     t = s["t"]
-    for i, present in enumerate(s["gt_present"]):    # shade the groundings with the target in the frame
+    for i, present in enumerate(s["gt_present"]):    # shade (light red) the groundings with the target in view
         if present and i + 1 < len(t):
             ax.axvspan(t[i], t[i + 1], color="#fde0dd", lw=0)
     ax.plot(t, [v if v is not None else np.nan for v in s["exist_prob"]], "-o", ms=2, lw=1, label="exist_prob")
@@ -38,13 +38,15 @@ def timeline_png(row: dict, title: str | None = None) -> bytes:
     ax.set_xlabel("time, s", fontsize=8)
     if s["commit_s"] is not None:
         ax.axvline(s["commit_s"], color="k", ls="--", lw=0.8, label="commit")
+    handles, labels = ax.get_legend_handles_labels()
     if s["goal_t"]:
         ax2 = ax.twinx()
-        ax2.plot(s["goal_t"], s["goal_error_m"], color="#d62728", lw=1, label="goal error, m")
+        (line,) = ax2.plot(s["goal_t"], s["goal_error_m"], color="#d62728", lw=1)
+        handles, labels = handles + [line], labels + ["goal error, m"]
         ax2.set_ylabel("goal error, m", fontsize=8)
         ax2.tick_params(labelsize=7)
         ax2.set_ylim(bottom=0)
-    ax.legend(fontsize=6, frameon=False, loc="upper left")
+    ax.legend(handles, labels, fontsize=6, frameon=False, loc="upper left")
     ax.tick_params(labelsize=7)
     oc = row.get("outcome") or row.get("status")
     ax.set_title(title or f"{row.get('id')}: {oc}", fontsize=8)
