@@ -358,7 +358,7 @@ def _spread(rows: list[dict], n: int) -> list[dict]:
 # --------------------------------------------------------------- sections
 
 def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int,
-                     traj_max: int) -> tuple[str, str, str]:
+                     traj_max: int) -> tuple[str, str, str, str]:
     ids = _episode_ids(runs)
     gallery_ids = ids[:gallery_max]
     failures: dict[str, list[tuple[RunData, dict]]] = {}
@@ -431,7 +431,9 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
          f"(dot start, square end, X crash), goal estimates (dots) and final goal (star). "
          f"Showing {min(traj_max, len(ids))} of {len(ids)} episodes.</p>"]
     from tqdm import tqdm
-    tfigs = []
+    tfigs: list[str] = []
+    tl = ["<p>Per episode and run: existence probability and IoU per grounding (shaded: the target in "
+          "view), the controller's goal error in metres (right axis) and its commit (dashed).</p>"]
     for sid in tqdm(ids[:traj_max], disable=pics.quiet or not ids, desc="report: trajectories", unit="ep",
                     dynamic_ncols=True, file=sys.stderr):
         entries, scene, first = [], None, None
@@ -454,11 +456,12 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
         except Exception as exc:  # noqa: BLE001
             pics.problems.append(f"{sid}: trajectory plot failed ({type(exc).__name__}: {exc})")
             body = f"<div class='muted'>no plot: {_e(exc)}</div>"
-        body += _timelines(entries, pics)
+        tl.append(f'<figure class="traj"><div>{_timelines(entries, pics)}</div><figcaption><b>{_e(sid)}</b> '
+                  f'<a href="#traj-{_e(sid)}">trajectory</a></figcaption></figure>')
         tfigs.append(f'<figure class="traj" id="traj-{_e(sid)}">{body}<figcaption><b>{_e(sid)}</b> '
                      f'{_tag(first.get("family"))}{_tag(first.get("type"))} {_instr(first)}</figcaption></figure>')
     t.append(f"<div class='grid'>{''.join(tfigs)}</div>")
-    return "\n".join(g), "\n".join(f), "\n".join(t)
+    return "\n".join(g), "\n".join(f), "\n".join(t), "\n".join(tl)
 
 
 def _timelines(entries: list, pics: _Pictures) -> str:
@@ -601,11 +604,11 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
     if closed:
         sec["summary-closed-loop"] = closed_loop_tables(closed)
         chart_imgs += closed_loop_charts(closed)
-        sec["gallery"], sec["failures"], sec["trajectories"] = _closed_sections(
+        sec["gallery"], sec["failures"], sec["trajectories"], sec["timelines"] = _closed_sections(
             closed, pics, gallery_max, failures_max, trajectories_max)
     else:
         sec["summary-closed-loop"] = "<p class='muted'>No closed-loop runs.</p>"
-        sec["trajectories"] = "<p class='muted'>No closed-loop runs.</p>"
+        sec["trajectories"] = sec["timelines"] = "<p class='muted'>No closed-loop runs.</p>"
     if opened:
         sec["summary-open-loop"] = open_loop_tables(opened)
         chart_imgs += open_loop_charts(opened)
@@ -625,7 +628,8 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
     meta = "; ".join(f"{_e(r.label)}: {_e(r.kind)}, {len(r.rows)} rows from <code>{_e(r.path)}</code>" for r in runs)
     heads = [("summary-closed-loop", "Closed loop: summary"), ("summary-open-loop", "Open loop: summary"),
              ("charts", "Charts by type and family"), ("gallery", "Gallery"), ("failures", "Failures by outcome"),
-             ("trajectories", "Trajectories"), ("videos", "Videos"), ("skipped", "Skipped rows and problems")]
+             ("trajectories", "Trajectories"), ("timelines", "Timelines"), ("videos", "Videos"),
+             ("skipped", "Skipped rows and problems")]
     order = heads if closed or not opened else [heads[1], heads[0]] + heads[2:]
     nav = " &middot; ".join(f'<a href="#{k}">{_e(v)}</a>' for k, v in order)
     body = "\n".join(f'<section id="{k}"><h2>{_e(v)}</h2>\n{sec[k]}\n</section>' for k, v in order)

@@ -131,6 +131,7 @@ def test_report_sections_and_images(demo):
     for instr in instructions:                         # the instruction under each picture
         assert gal.count(f"&ldquo;{instr}&rdquo;") == 3
     assert _section(html, "trajectories").count("<img ") == 3
+    assert _section(html, "timelines").count("<img ") == 3 * 3   # one timeline per episode and run
     assert _section(html, "charts").count("<img ") >= 3
     fail = _section(html, "failures")
     assert "missed" in fail and fail.count("<img ") >= 1   # no-target misses every target episode
