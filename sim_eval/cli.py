@@ -92,7 +92,9 @@ def _policy(args):
 def _key_values(items, flag: str) -> dict:
     """Repeated `FLAG KEY=VALUE` arguments as a dict (values parsed as int, float, bool or text)."""
     opts = {}
-    for kv in items or []:
+    # `KEY=VALUE,KEY=VALUE` in one flag too (when every comma-separated piece is a KEY=VALUE)
+    items = [p for kv in items or [] for p in (kv.split(",") if all("=" in q for q in kv.split(",")) else [kv])]
+    for kv in items:
         if "=" not in kv:
             raise UserError(f"{flag} {kv!r}: expected KEY=VALUE")
         k, v = kv.split("=", 1)
@@ -364,8 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
-    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | FILE;"
-                    " NAME@7 a fresh draw, NAME@test the test draws (docs/suites.md)")
+    rn.add_argument("--suite", required=True, help="smoke | core | no-target-stress | goal-reach | parking-reach | paired "
+                    "| FILE; NAME@7 a fresh draw, NAME@test the test draws (docs/suites.md)")
     rn.add_argument("--draws", default=None, metavar="D", help="run several draws pooled: 1-5, 1,4,9 or test")
     rn.add_argument("--policy", required=True)
     rn.add_argument("--checkpoint", default=None)
@@ -409,6 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
     register_policies(sub, b)
     from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
     from sim_eval.cli_compare import register as register_compare; register_compare(sub)  # noqa: E702
+    from sim_eval.correlate import register as register_correlate
+    register_correlate(sub)
     return p
 
 
