@@ -1,7 +1,7 @@
 """Pinhole front camera: intrinsics, pose from the ego, projection and
 back-projection to the flat ground.
 
-Conventions (design section 3 and 10): world frame is highway-env's, x along
+Conventions (docs/conventions.md, docs/camera.md): world frame is highway-env's, x along
 the road, y to the driver's right, z down (ground at z = 0, the camera at
 z = -mount_height). Camera axes: right = (-sin h, cos h, 0), down = (0, 0, 1),
 forward = (cos h, sin h, 0), then pitched down by `pitch_deg`. A point at +y

@@ -23,7 +23,7 @@ How a sample is made (GRiN-Drive's recipe, in a simulator):
 - in a good share of target samples a distractor is inserted: a landmark that
   differs from the descriptor in exactly one attribute;
 - the frame is rendered and the sample kept only if the present regions are
-  exactly the intended targets (design section 5) and every target landmark
+  exactly the intended targets (docs/camera.md) and every target landmark
   is clearly visible; otherwise it is drawn again.
 
 So the instruction text plus the landmark table resolve (envs.instructions)
@@ -261,7 +261,7 @@ def _landmark_row(v, placed, targets: set[str], W: int, H: int) -> dict:
 
 
 def scenario_dict(spec: ScenarioSpec) -> dict:
-    """The scenario in scenario-file form (design section 4), defaults left out."""
+    """The scenario in scenario-file form (docs/scenarios.md), defaults left out."""
     lms = []
     for lm in spec.landmarks:
         d = {"id": lm.id, "category": lm.category}

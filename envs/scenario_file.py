@@ -1,4 +1,4 @@
-"""Loading and validating scenario files (design section 4, a contract).
+"""Loading and validating scenario files (docs/scenarios.md, a contract).
 
 A scenario file is YAML (`.yaml`/`.yml`) or JSON (`.json`; any other suffix is
 read as YAML) whose top level is a mapping with `scenarios:` (a list of

@@ -1,6 +1,6 @@
 """Scenario specification: the typed form of one entry of a scenario file.
 
-Field names are the contract of design section 4; tools outside the project
+Field names are the contract of docs/scenarios.md; tools outside the project
 write such files. Optional fields may be added, never renamed.
 """
 from __future__ import annotations

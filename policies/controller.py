@@ -1,5 +1,5 @@
 """The goal controller: turns predicted polygons into continuous driving
-actions (design section 8).
+actions (docs/closed-loop.md).
 
 Each grounding step, every predicted polygon is back-projected to the flat
 ground (camera height and pitch known) giving a ground polygon; its centroid

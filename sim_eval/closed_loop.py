@@ -1,5 +1,5 @@
 """Closed-loop episodes: ground the instruction, drive there with the goal
-controller, and classify how the episode ended (design section 8).
+controller, and classify how the episode ended (docs/closed-loop.md).
 
 Every `ground_every` control steps the runner renders the camera frame, asks
 the policy, scores the answer against that frame's ground truth and updates

@@ -1,6 +1,6 @@
 """`sim-eval run`: closed-loop suites, rows written per episode, resumable.
 
-The summary (design section 8) is computed from the rows only."""
+The summary (docs/closed-loop.md) is computed from the rows only."""
 from __future__ import annotations
 
 from dataclasses import replace

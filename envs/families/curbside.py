@@ -91,7 +91,7 @@ def _x_extent(lm: PlacedLandmark) -> tuple[float, float]:
 
 
 def region_polygon(lm: PlacedLandmark, relation: str, path: str) -> np.ndarray:
-    """The target region of `relation` to landmark `lm` (design section 4)."""
+    """The target region of `relation` to landmark `lm` (docs/scenarios.md)."""
     sign = 1.0 if lm.side == "right" else -1.0
     x0, x1 = _x_extent(lm)
     on_road = abs(lm.y) < PARK_OUT  # stands inside the parking lane

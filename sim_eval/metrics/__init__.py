@@ -1,4 +1,4 @@
-"""GRNR metrics (design.md section 6): rasterisation, per-sample scores, summaries."""
+"""GRNR metrics (docs/metrics.md): rasterisation, per-sample scores, summaries."""
 
 from .accumulator import MetricAccumulator
 from .functional import (

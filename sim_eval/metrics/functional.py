@@ -1,4 +1,4 @@
-"""Per-sample GRNR metrics and their one-shot summary (design.md section 6, GENNAV paper).
+"""Per-sample GRNR metrics and their one-shot summary (docs/metrics.md, GENNAV paper).
 
 Rules fixed here:
 

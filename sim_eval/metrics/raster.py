@@ -1,6 +1,6 @@
 """Rasterise predicted polygons into a boolean mask, sampled exactly at pixel centres.
 
-Conventions (design.md section 3): a polygon is a float (N, 2) array of pixel
+Conventions (docs/conventions.md): a polygon is a float (N, 2) array of pixel
 coordinates, x = column, y = row, origin top-left.  Pixel (c, r) covers
 [c, c+1) x [r, r+1) and is inside a polygon when its centre (c + 0.5, r + 0.5) is,
 using the half-open rule (a centre exactly on a left/top edge is inside, on a

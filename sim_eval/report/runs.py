@@ -1,4 +1,4 @@
-"""Run directories as the report sees them (design section 9).
+"""Run directories as the report sees them (docs/runs.md).
 
 A run directory holds `results.jsonl` (the rows, the source of truth) and,
 written by this package so that pictures can be made later:

@@ -1,4 +1,4 @@
-"""Scenario files (design section 4): good files load, every class of bad file
+"""Scenario files (docs/scenarios.md): good files load, every class of bad file
 is rejected with one line naming the file, the field path, the bad value and
 what is allowed."""
 from __future__ import annotations

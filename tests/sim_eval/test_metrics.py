@@ -1,4 +1,4 @@
-"""Metric functions and the accumulator, against hand-computed values (design.md section 6)."""
+"""Metric functions and the accumulator, against hand-computed values (docs/metrics.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-from sim_eval.evaluate import summarize_rows
+from sim_eval.open_loop import summarize_rows
 from sim_eval.metrics.intervals import wilson_pct
 from sim_eval.report.demo import format_comparison
 from sim_eval.report.html import closed_loop_tables
