@@ -11,6 +11,7 @@ from envs.highway import WORLDS
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
+from sim_eval.stress.bench import bench_corruptions, corrupted_summary
 
 STANDARD_CURBSIDE = {
     "id": "bench-curbside", "family": "curbside", "seed": 1,
@@ -37,7 +38,8 @@ def _single_thread() -> None:
 
 def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
     """Frames/s of our renderer (every GT buffer) at 640x360 and 1600x900 and of
-    highway-env's own top-down rgb_array render, on one scene in one run."""
+    highway-env's own top-down rgb_array render, on one scene in one run; and
+    ms per 1600x900 frame of each sensor corruption (severity 3)."""
     _single_thread()
     out: dict = {"frames": frames}
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
@@ -65,6 +67,9 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
             fps = frames / (time.perf_counter() - t)
             key = f"render_fps_{w}x{h}" + ("" if reuse else "_fresh_buffers")
             out[key] = round(fps, 1)
+        if w == 1600:   # sensor corruptions on these frames: clean and corrupted fps in one run
+            rgbs = [r.render(scene, ego, movers).rgb.copy() for ego, movers in states[:min(frames, 20)]]
+            out.update(corrupted_summary(out["render_fps_1600x900"], bench_corruptions(rgbs)))
     n_td = min(frames, 100)
     for (w, h) in ((640, 360), (1600, 900)):
         world.close()

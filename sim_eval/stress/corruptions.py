@@ -1,0 +1,286 @@
+"""Sensor corruptions of an RGB frame (uint8 H x W x 3), five severities each,
+after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
+(seed, severity) gives the same output.
+
+Per-pixel noise is cut from a per-process noise bank at an offset drawn from
+the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
+with saturating uint8 OpenCV ops. The whole-frame corruptions (camera crash,
+frame lost, rolling latency) live in sim_eval.stress.apply: they need the
+frame history."""
+from __future__ import annotations
+
+import math
+import zlib
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+# parameters per severity 1..5 (index 0 = severity 1); pixel values are 0-255
+GAUSSIAN_SIGMA = (0.08, 0.12, 0.18, 0.26, 0.38)          # ImageNet-C, on [0, 1]
+SHOT_PHOTONS = (60.0, 25.0, 12.0, 5.0, 3.0)              # ImageNet-C: poisson(x * c) / c
+DEFOCUS_RADIUS = (2, 3, 5, 7, 9)                         # pixels at 640 px wide, scaled with the width
+MOTION_EXPOSURE_S = (1 / 60, 1 / 30, 1 / 15, 1 / 8, 1 / 4)
+BRIGHTNESS_SHIFT = (0.1, 0.2, 0.3, 0.4, 0.5)             # ImageNet-C, added to every channel
+LOW_LIGHT_GAIN = (0.55, 0.4, 0.28, 0.18, 0.1)            # with gamma 1.3 and sensor noise
+LOW_LIGHT_SIGMA = (3.0, 4.5, 6.0, 8.0, 10.0)
+CONTRAST_FACTOR = (0.4, 0.3, 0.2, 0.1, 0.05)             # ImageNet-C
+JPEG_QUALITY = (25, 18, 15, 10, 7)                       # ImageNet-C
+QUANT_BITS = (5, 4, 3, 2, 1)
+PIXELATE_BLOCK = (6, 8, 10, 13, 16)                      # block side in pixels at 1600 px wide
+DIRT_BLOBS = (3, 5, 8, 11, 15)                           # the first N of the lens's blob list ...
+DIRT_SCALE = (0.6, 0.75, 0.9, 1.05, 1.2)                 # ... at this radius factor
+OPEN_LOOP_MOTION = (8.0, 0.0)                            # (speed m/s, yaw rate rad/s) without a trajectory
+FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m/s): a point 3 m aside at 10 m
+
+_BANK_PAD = 48
+
+
+def seed_of(*parts) -> int:
+    """A stable 32-bit seed from ids and steps (not Python's salted hash)."""
+    return zlib.crc32("|".join(str(p) for p in parts).encode())
+
+
+def _check(img: np.ndarray) -> None:
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"expected an H x W x 3 uint8 image, got {img.dtype} {img.shape}")
+
+
+def _lut(fn) -> np.ndarray:
+    x = np.arange(256, dtype=np.float64)
+    return np.clip(np.round(fn(x)), 0, 255).astype(np.uint8)
+
+
+@lru_cache(maxsize=64)
+def _named_lut(kind: str, severity: int, extra: float = 0.0) -> np.ndarray:
+    """The 256-entry table of a point-wise corruption (cached)."""
+    i = severity - 1
+    if kind == "shot_std":
+        c = SHOT_PHOTONS[i]
+        return _lut(lambda x: np.sqrt(x * 255.0 / c))
+    if kind == "brightness":
+        return _lut(lambda x: x + BRIGHTNESS_SHIFT[i] * 255.0)
+    if kind == "low_light":
+        return _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3)
+    if kind == "contrast":
+        return _lut(lambda x: (x - extra) * CONTRAST_FACTOR[i] + extra)
+    if kind == "quant":
+        step = 2 ** (8 - QUANT_BITS[i])
+        return _lut(lambda x: np.floor(x / step) * step + step / 2.0)
+    raise KeyError(kind)
+
+
+class _NoiseBank:
+    """Standard normal noise larger than the frame, as saturating uint8 parts
+    (positive, negative) per scale; a seed picks the crop offset."""
+
+    def __init__(self):
+        self._unit: dict = {}
+        self._parts: dict = {}
+
+    def unit(self, h: int, w: int) -> np.ndarray:
+        key = (h, w)
+        if key not in self._unit:
+            rng = np.random.default_rng(seed_of("noise-bank", h, w))
+            self._unit[key] = rng.standard_normal((h + _BANK_PAD, w + _BANK_PAD, 3), dtype=np.float32)
+        return self._unit[key]
+
+    def parts(self, h: int, w: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        key = (h, w, round(scale, 4))
+        if key not in self._parts:
+            z = self.unit(h, w) * scale
+            self._parts[key] = (np.clip(np.round(z), 0, 255).astype(np.uint8),
+                                np.clip(np.round(-z), 0, 255).astype(np.uint8))
+            if len(self._parts) > 24:            # a few resolutions x severities at most
+                self._parts.pop(next(iter(self._parts)))
+        return self._parts[key]
+
+
+_BANK = _NoiseBank()
+
+
+def _crop(bank: np.ndarray, h: int, w: int, seed: int) -> np.ndarray:
+    oy, ox = divmod(seed % ((_BANK_PAD + 1) ** 2), _BANK_PAD + 1)
+    return bank[oy:oy + h, ox:ox + w]
+
+
+def _add_noise(img: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    pos, neg = _BANK.parts(h, w, sigma)
+    return cv2.subtract(cv2.add(img, _crop(pos, h, w, seed)), _crop(neg, h, w, seed))
+
+
+def gaussian_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
+    _check(img)
+    return _add_noise(img, GAUSSIAN_SIGMA[severity - 1] * 255.0, seed)
+
+
+def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
+    """Photon noise: standard deviation sqrt(x / c) on [0, 1], brighter pixels noisier."""
+    _check(img)
+    h, w = img.shape[:2]
+    unit = 16.0                                    # the bank holds |z| in 1/16 steps
+    pos, neg = _BANK.parts(h, w, unit)
+    std = cv2.LUT(img, _named_lut("shot_std", severity))       # per-pixel std in 0-255 units
+    p = cv2.multiply(_crop(pos, h, w, seed), std, scale=1.0 / unit)
+    n = cv2.multiply(_crop(neg, h, w, seed), std, scale=1.0 / unit)
+    return cv2.subtract(cv2.add(img, p), n)
+
+
+def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    """An out-of-focus lens: two box passes (a tent, close to a disk of the
+    radius), run at 1/d resolution (d = radius / 2) and scaled back up: the
+    blur leaves nothing the small image cannot hold."""
+    _check(img)
+    h, w = img.shape[:2]
+    r = max(1, int(round(DEFOCUS_RADIUS[severity - 1] * w / 640.0)))
+    d = max(1, r // 2)
+    small = img if d == 1 else cv2.resize(img, (max(1, w // d), max(1, h // d)), interpolation=cv2.INTER_AREA)
+    rs = max(1, int(round(r / d)))
+    k = (2 * rs + 1, 2 * rs + 1)
+    out = cv2.blur(cv2.blur(small, k), k)
+    return out if d == 1 else cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def focal_px(width: int, fov_deg: float) -> float:
+    return width / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+
+
+def motion_blur_length(severity: int, width: int, fov_deg: float, speed_mps: float, yaw_rate: float) -> int:
+    """Blur length in pixels: the image motion during the exposure, from the
+    yaw rate (every pixel moves f * yaw_rate px/s) and the forward speed (the
+    flow of a point 3 m aside at 10 m, FORWARD_FLOW * f * speed)."""
+    f = focal_px(width, fov_deg)
+    flow = f * (abs(yaw_rate) + FORWARD_FLOW * abs(speed_mps))
+    return max(1, int(round(MOTION_EXPOSURE_S[severity - 1] * flow)))
+
+
+def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float = OPEN_LOOP_MOTION[0],
+                yaw_rate: float = OPEN_LOOP_MOTION[1], fov_deg: float = 64.0) -> np.ndarray:
+    """A horizontal smear of `motion_blur_length` pixels (the yaw motion is
+    horizontal; the forward flow is approximated by a horizontal one too)."""
+    _check(img)
+    n = motion_blur_length(severity, img.shape[1], fov_deg, speed_mps, yaw_rate)
+    return img.copy() if n <= 1 else cv2.blur(img, (n, 1))
+
+
+def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    _check(img)
+    return cv2.LUT(img, _named_lut("brightness", severity))
+
+
+def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
+    """Under-exposed: gain and gamma darken the frame, then sensor noise."""
+    _check(img)
+    dark = cv2.LUT(img, _named_lut("low_light", severity))
+    return _add_noise(dark, LOW_LIGHT_SIGMA[severity - 1], seed)
+
+
+def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    _check(img)
+    mean = round(float(img[::8, ::8].mean()), 1)          # the frame's mean grey, from a sparse grid
+    return cv2.LUT(img, _named_lut("contrast", severity, mean))
+
+
+def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    _check(img)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY[severity - 1]])
+    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 image
+        raise RuntimeError("JPEG encoding failed")
+    return cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+
+
+def color_quantization(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    """Fewer bits per channel (5 down to 1), each level at its bin's centre."""
+    _check(img)
+    return cv2.LUT(img, _named_lut("quant", severity))
+
+
+def pixelate(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    _check(img)
+    h, w = img.shape[:2]
+    b = max(2, int(round(PIXELATE_BLOCK[severity - 1] * w / 1600.0)))
+    small = img[b // 2::b, b // 2::b]                  # one sample per block (a strided view: no copy)
+    return cv2.resize(small, (small.shape[1] * b, small.shape[0] * b),
+                      interpolation=cv2.INTER_NEAREST)[:h, :w] if h % b == 0 and w % b == 0 else \
+        _fill_blocks(small, b, h, w)
+
+
+def _fill_blocks(small: np.ndarray, b: int, h: int, w: int) -> np.ndarray:
+    """Each sample repeated over its b x b block, cropped to h x w."""
+    big = cv2.resize(small, (small.shape[1] * b, small.shape[0] * b), interpolation=cv2.INTER_NEAREST)
+    if big.shape[0] >= h and big.shape[1] >= w:
+        return np.ascontiguousarray(big[:h, :w])
+    return cv2.copyMakeBorder(big, 0, max(0, h - big.shape[0]), 0, max(0, w - big.shape[1]),
+                              cv2.BORDER_REPLICATE)[:h, :w]
+
+
+def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, float, float, tuple]]:
+    """The lens's blobs: (cx, cy, radius, opacity, colour) in units of the frame
+    width/height; severity k uses the first DIRT_BLOBS[k-1], so they nest."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        cx, cy = rng.uniform(0.05, 0.95), rng.uniform(0.1, 0.95)
+        r = rng.uniform(0.03, 0.08)
+        a = rng.uniform(0.75, 0.95)
+        shade = rng.uniform(25, 70)
+        out.append((cx, cy, r, a, (shade * 0.8, shade * 0.9, shade)))   # BGR-ish brown-grey; used as RGB
+    return out
+
+
+@lru_cache(maxsize=8)
+def _dirt_layer(seed: int, severity: int, h: int, w: int):
+    """(box, weight of the frame, weight of the dirt, dirt colour) of a lens; cached (it is static)."""
+    alpha = np.zeros((h, w), np.float32)
+    col = np.zeros((h, w, 3), np.float32)
+    k = DIRT_SCALE[severity - 1]
+    for cx, cy, r, a, c in dirt_blobs(seed)[:DIRT_BLOBS[severity - 1]]:
+        rad = max(2, int(r * k * w))
+        x0, x1 = max(0, int(cx * w) - rad), min(w, int(cx * w) + rad + 1)
+        y0, y1 = max(0, int(cy * h) - rad), min(h, int(cy * h) + rad + 1)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        yy, xx = np.ogrid[y0:y1, x0:x1]
+        d = np.hypot(xx - cx * w, yy - cy * h) / rad
+        blob = a * np.clip((1.0 - d) * 3.0, 0.0, 1.0)                  # soft edge
+        roi = alpha[y0:y1, x0:x1]
+        new = 1.0 - (1.0 - roi) * (1.0 - blob)                          # overlapping blobs: more opaque
+        mix = np.where(new > 0, blob / np.maximum(new, 1e-6), 0.0)[..., None]
+        col[y0:y1, x0:x1] = col[y0:y1, x0:x1] * (1 - mix) + np.asarray(c, np.float32) * mix
+        alpha[y0:y1, x0:x1] = new
+    ys, xs = np.nonzero(alpha > 0)
+    if len(ys) == 0:
+        return None
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    a = alpha[y0:y1, x0:x1]
+    return ((y0, y1, x0, x1), np.ascontiguousarray(1.0 - a), np.ascontiguousarray(a),
+            np.ascontiguousarray(np.round(col[y0:y1, x0:x1]).astype(np.uint8)))
+
+
+def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
+    """Soft dark blobs on the lens (static: seed it per episode, not per step),
+    blended inside the blobs' box only."""
+    _check(img)
+    h, w = img.shape[:2]
+    out = img.copy()
+    layer = _dirt_layer(int(seed), int(severity), h, w)
+    if layer is not None:
+        (y0, y1, x0, x1), w_img, w_dirt, col = layer
+        roi = np.ascontiguousarray(out[y0:y1, x0:x1])
+        out[y0:y1, x0:x1] = cv2.blendLinear(roi, col, w_img, w_dirt)
+    return out
+
+
+PIXEL_FUNCTIONS = {
+    "gaussian_noise": gaussian_noise, "shot_noise": shot_noise, "motion_blur": motion_blur,
+    "defocus_blur": defocus_blur, "brightness": brightness, "low_light": low_light, "contrast": contrast,
+    "jpeg_compression": jpeg_compression, "color_quantization": color_quantization, "pixelate": pixelate,
+    "lens_dirt": lens_dirt,
+}
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio in dB (inf for identical images)."""
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
