@@ -52,21 +52,14 @@ def _lut(fn) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _named_lut(kind: str, severity: int, extra: float = 0.0) -> np.ndarray:
+def _named_lut(kind: str, severity: int) -> np.ndarray:
     """The 256-entry table of a point-wise corruption (cached)."""
     i = severity - 1
     if kind == "shot_std":
         c = SHOT_PHOTONS[i]
         return _lut(lambda x: np.sqrt(x * 255.0 / c))
-    if kind == "brightness":
-        return _lut(lambda x: x + BRIGHTNESS_SHIFT[i] * 255.0)
     if kind == "low_light":
         return _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3)
-    if kind == "contrast":
-        return _lut(lambda x: (x - extra) * CONTRAST_FACTOR[i] + extra)
-    if kind == "quant":
-        step = 2 ** (8 - QUANT_BITS[i])
-        return _lut(lambda x: np.floor(x / step) * step + step / 2.0)
     raise KeyError(kind)
 
 
@@ -166,7 +159,8 @@ def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float 
 
 def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     _check(img)
-    return cv2.LUT(img, _named_lut("brightness", severity))
+    v = round(BRIGHTNESS_SHIFT[severity - 1] * 255.0)
+    return cv2.add(img, (v, v, v, 0))                         # saturating, on every channel
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
@@ -178,8 +172,9 @@ def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     _check(img)
-    mean = round(float(img[::8, ::8].mean()), 1)          # the frame's mean grey, from a sparse grid
-    return cv2.LUT(img, _named_lut("contrast", severity, mean))
+    c = CONTRAST_FACTOR[severity - 1]
+    mean = float(img[::8, ::8].mean())                     # the frame's mean grey, from a sparse grid
+    return cv2.convertScaleAbs(img, alpha=c, beta=round((1.0 - c) * mean))   # (x - mean) * c + mean, saturated
 
 
 def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -193,7 +188,9 @@ def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarra
 def color_quantization(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     """Fewer bits per channel (5 down to 1), each level at its bin's centre."""
     _check(img)
-    return cv2.LUT(img, _named_lut("quant", severity))
+    step = 2 ** (8 - QUANT_BITS[severity - 1])
+    keep = 256 - step                                      # the high bits
+    return cv2.add(cv2.bitwise_and(img, (keep, keep, keep, 0)), (step // 2, step // 2, step // 2, 0))
 
 
 def pixelate(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -231,7 +228,7 @@ def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, f
 
 @lru_cache(maxsize=8)
 def _dirt_layer(seed: int, severity: int, h: int, w: int):
-    """(box, weight of the frame, weight of the dirt, dirt colour) of a lens; cached (it is static)."""
+    """(box, frame weight 0-255, premultiplied dirt) of a lens in its blobs' box; cached (it is static)."""
     alpha = np.zeros((h, w), np.float32)
     col = np.zeros((h, w, 3), np.float32)
     k = DIRT_SCALE[severity - 1]
@@ -253,9 +250,10 @@ def _dirt_layer(seed: int, severity: int, h: int, w: int):
     if len(ys) == 0:
         return None
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    a = alpha[y0:y1, x0:x1]
-    return ((y0, y1, x0, x1), np.ascontiguousarray(1.0 - a), np.ascontiguousarray(a),
-            np.ascontiguousarray(np.round(col[y0:y1, x0:x1]).astype(np.uint8)))
+    a = alpha[y0:y1, x0:x1, None]
+    keep = np.round(255.0 * (1.0 - a)).repeat(3, axis=2).astype(np.uint8)     # frame weight, 0-255
+    dirt = np.round(col[y0:y1, x0:x1] * a).astype(np.uint8)                   # premultiplied dirt colour
+    return (y0, y1, x0, x1), keep, dirt
 
 
 def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
@@ -266,9 +264,8 @@ def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     out = img.copy()
     layer = _dirt_layer(int(seed), int(severity), h, w)
     if layer is not None:
-        (y0, y1, x0, x1), w_img, w_dirt, col = layer
-        roi = np.ascontiguousarray(out[y0:y1, x0:x1])
-        out[y0:y1, x0:x1] = cv2.blendLinear(roi, col, w_img, w_dirt)
+        (y0, y1, x0, x1), keep, dirt = layer
+        out[y0:y1, x0:x1] = cv2.add(cv2.multiply(img[y0:y1, x0:x1], keep, scale=1.0 / 255.0), dirt)
     return out
 
 
