@@ -262,17 +262,30 @@ def _bench_workers_compat(b) -> None:
     b.set_defaults(fn=fn)
 
 
+def _stress(args) -> tuple:
+    """`--stress NAME[:SEVERITY]` values (repeatable, combined with +) as canonical labels."""
+    from sim_eval.stress.conditions import parse_stress
+    return parse_stress(getattr(args, "stress", None) or []).labels
+
+
+def _add_stress_arg(parser) -> None:
+    parser.add_argument("--stress", action="append", metavar="NAME[:SEVERITY]",
+                        help="stress condition on what the policy receives (repeatable, A+B combines; severity 1-5, "
+                             "default 3); see docs/stress.md")
+
+
 def _cmd_eval(args) -> int:
     from sim_eval.eval_data import eval_samples
     from sim_eval.evaluate import evaluate, format_breakdown, format_table
     if (args.data is None) == (args.split is None):
         raise UserError("give exactly one of --data DIR or --split S (with --n N --seed K)")
+    stress = _stress(args)
     if _parallel(args):   # --workers N / --backend ray: sim_eval.backends (same rows and summary)
         from sim_eval.backends import evaluate_parallel
         summary = evaluate_parallel(_policy_spec(args), args.out, data=args.data, split=args.split, n=args.n,
                                     seed=args.seed, resolution=args.resolution, backend=args.backend,
                                     workers=args.workers, resume=args.resume, quiet=args.quiet or args.json,
-                                    address=args.ray_address)
+                                    address=args.ray_address, stress=stress)
         policy = argparse.Namespace(name=summary.get("policy"))
     else:
         policy = _policy(args)
@@ -281,7 +294,8 @@ def _cmd_eval(args) -> int:
                                       resolution=args.resolution)
         summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json,
                            source={"data": args.data} if args.data else
-                           {"split": args.split, "n": args.n, "seed": args.seed, "resolution": args.resolution})
+                           {"split": args.split, "n": args.n, "seed": args.seed, "resolution": args.resolution},
+                           stress=stress)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -299,7 +313,7 @@ def _cmd_run(args) -> int:
     path = suite_path(args.suite)
     specs = load_episodes(path, args.episodes)   # a bad suite file fails here, before any episode
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
-                     controller=_controller_config(args))
+                     controller=_controller_config(args), stress=_stress(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
         from sim_eval.backends import run_parallel
         summary = run_parallel(specs, _policy_spec(args), args.out, backend=args.backend, workers=args.workers,
@@ -350,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print the summary object on stdout")
     e.add_argument("--quiet", action="store_true")
     _add_backend_args(e, "samples")
+    _add_stress_arg(e)
     e.set_defaults(fn=_cmd_eval)
 
     rn = sub.add_parser("run", help="closed-loop episodes: ground, drive, measure goal reach")
@@ -370,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--json", action="store_true")
     rn.add_argument("--quiet", action="store_true")
     _add_backend_args(rn)
+    _add_stress_arg(rn)
     rn.set_defaults(fn=_cmd_run)
 
     b = sub.add_parser("bench", help="speed benchmarks")

@@ -27,6 +27,9 @@ from sim_eval.evaluate import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
+from sim_eval.stress.apply import Motion, Stressor
+from sim_eval.stress.conditions import parse_stress
+from sim_eval.stress.decoy import decoy_frame_fn
 
 OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
 STOP_SPEED = 0.5
@@ -40,6 +43,7 @@ class LoopConfig:
     camera_height: int | None = None
     controller: ControllerConfig = ControllerConfig()
     pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
+    stress: tuple = ()               # stress conditions (canonical NAME[:SEVERITY]) on what the policy receives
 
     def __post_init__(self) -> None:
         """Checked where it enters (the CLI checks the flags first): a bad value is a ConfigError."""
@@ -51,6 +55,7 @@ class LoopConfig:
         if not (isinstance(self.pass_margin_m, (int, float)) and math.isfinite(self.pass_margin_m)
                 and 0 <= self.pass_margin_m <= 1000):
             raise ConfigError("pass_margin_m", f"{self.pass_margin_m!r} is out of range; allowed: 0 to 1000")
+        object.__setattr__(self, "stress", parse_stress(list(self.stress)).labels)   # unknown name: UserError
 
 
 class PolicyTimeout(Exception):
@@ -103,7 +108,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     timing = {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0}
     etype = scenario_type(spec)
     row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
-           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth)}
+           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth),
+           "stress": list(cfg.stress)}
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
     try:
@@ -119,6 +125,10 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     ctrl = GoalController(spec.camera, cfg.controller, dt)
     ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
     policy.reset()
+    stressor = Stressor(cfg.stress, spec.id, spec.camera.fov_deg) if cfg.stress else None
+    decoy = decoy_frame_fn(spec) if stressor is not None and stressor.stress.has("shuffled_image") else None
+    if stressor is not None and stressor.instruction(spec.instruction) != spec.instruction:
+        row["policy_instruction"] = stressor.instruction(spec.instruction)
     frames = []
     goal_trace = []
     trajectory = []
@@ -143,6 +153,9 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
             sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
                                 frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
                                 min((r.distance_m for r in present), default=None))
+            if stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
+                yaw_rate = _yaw_rate(trajectory, dt)
+                sample = stressor.sample(sample, step, Motion(abs(speed), yaw_rate), decoy)
             obs, sx, sy = make_observation(sample, policy)
             t1 = time.perf_counter()
             timing["render_ms"] += (t1 - t0) * 1000
@@ -233,6 +246,14 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         "wall_s": round(time.perf_counter() - t_start, 4), **{k: round(val, 3) for k, val in timing.items()},
     })
     return row
+
+
+def _yaw_rate(trajectory: list, dt: float) -> float:
+    """rad/s from the last two recorded headings (0 at the start)."""
+    if len(trajectory) < 2:
+        return 0.0
+    d = trajectory[-1][2] - trajectory[-2][2]
+    return float((d + math.pi) % (2 * math.pi) - math.pi) / dt
 
 
 def _initial_target_distance(scene) -> float | None:

@@ -22,6 +22,9 @@ from sim_eval.metrics import summarize
 from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
 from sim_eval.runlog import RowWriter, write_json
 from sim_eval.scoring import failed_row, score
+from sim_eval.stress.apply import Stressor, check_open_loop
+from sim_eval.stress.conditions import parse_stress
+from sim_eval.stress.shuffle import with_others
 
 SUMMARY_KEYS = ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", "T-acc", "confusion",
                 "by_type", "ms_per_sample")
@@ -71,8 +74,13 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
     return Observation(sample.instruction, rgb if req.rgb else None, cam, depth, road, gt, sample.id), sx, sy
 
 
-def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
-    """One row: the policy's answer scored against the sample's ground truth."""
+def evaluate_sample(policy: Policy, sample: EvalSample, stress: tuple = (), other=None) -> dict:
+    """One row: the policy's answer scored against the sample's ground truth
+    (`stress`: conditions on the frame and instruction the policy receives;
+    `other`: another sample's frame, for shuffled_image)."""
+    said = sample.instruction
+    if stress:      # the policy's copy only: the GT fields are shared, untouched
+        sample = Stressor(stress, sample.id, sample.camera.fov_deg).sample(sample, 0, None, other)
     obs, sx, sy = make_observation(sample, policy)
     t = time.perf_counter()
     extra = {}   # per-sample record of adapters (e.g. the MLLM's status and raw answer)
@@ -97,9 +105,10 @@ def evaluate_sample(policy: Policy, sample: EvalSample) -> dict:
         polys = []
         tb = traceback.format_exc(limit=3)
         fields["traceback"] = tb[-2000:]
-    return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": sample.instruction,
+    heard = {"policy_instruction": sample.instruction} if sample.instruction != said else {}
+    return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": said,
             "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error, "error_class": error_class,
-            "pred_polygons": polys, **extra, **fields}
+            "pred_polygons": polys, "stress": list(stress), **heard, **extra, **fields}
 
 
 def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
@@ -120,26 +129,30 @@ def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
 
 
 def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path, resume: bool = False,
-             total: int | None = None, quiet: bool = False, source: dict | None = None) -> dict:
+             total: int | None = None, quiet: bool = False, source: dict | None = None, stress=()) -> dict:
     """Evaluate `policy` on `samples` into `out_dir` (rows, summary.json, run.json).
 
     `source` says where the samples come from ({"split", "n", "seed",
     "resolution"} or {"data": DIR}) for the run identity; the summary covers
-    exactly the samples given (resumed or not)."""
+    exactly the samples given (resumed or not). `stress`: conditions
+    (`NAME[:SEVERITY]`) on what the policy receives (sim_eval.stress)."""
     source = source if source is not None else getattr(samples, "source", None)   # eval_data.SampleStream
+    st = parse_stress(list(stress))
+    check_open_loop(st)
+    stress = st.labels
     pol = policy_identity(describe_policy(policy))
-    run = open_run(out_dir, open_identity(pol, source), resume, open_run_info(pol, source, total))
+    run = open_run(out_dir, open_identity(pol, source, stress), resume, open_run_info(pol, source, total))
     from tqdm import tqdm
     done = set(run.done)
     ids: list[str] = []
     bar = tqdm(total=total, disable=quiet, desc=f"eval {policy.name}", unit="sample", dynamic_ncols=True)
     with RowWriter(run.results) as writer:
-        for sample in samples:
+        for sample, other in with_others(samples, st.has("shuffled_image")):
             ids.append(sample.id)
             if sample.id in done:
                 bar.update(1)
                 continue
-            row = evaluate_sample(policy, sample)
+            row = evaluate_sample(policy, sample, stress, other)
             row["policy"] = policy.name
             row["reads_ground_truth"] = bool(policy.requirements.ground_truth)
             writer.write(run.stamp(row))

@@ -136,7 +136,7 @@ def closed_identity(pol: dict, cfg, suite: str | None = None) -> RunIdentity:
                        resolution=res, controller=to_dict(cfg.controller),
                        loop={"ground_every": cfg.ground_every, "policy_timeout_s": cfg.policy_timeout_s,
                              "pass_margin_m": cfg.pass_margin_m},
-                       stress=(), sim_eval_version=sim_eval_version())
+                       stress=tuple(getattr(cfg, "stress", ())), sim_eval_version=sim_eval_version())
 
 
 def suite_label(suite) -> str | None:
@@ -152,7 +152,7 @@ def suite_label(suite) -> str | None:
     return str(suite)
 
 
-def open_identity(pol: dict, source: dict | None) -> RunIdentity:
+def open_identity(pol: dict, source: dict | None, stress: tuple = ()) -> RunIdentity:
     source = source or {}
     data_sha = None
     if source.get("data"):
@@ -160,7 +160,7 @@ def open_identity(pol: dict, source: dict | None) -> RunIdentity:
     return RunIdentity(OPEN, pol["policy"], pol["policy_config"], pol["checkpoint_sha256"],
                        split=source.get("split"), seed=source.get("seed") if source.get("split") else None,
                        data_sha256=data_sha, resolution=source.get("resolution") if source.get("split") else None,
-                       sim_eval_version=sim_eval_version())
+                       stress=tuple(stress), sim_eval_version=sim_eval_version())
 
 
 def check_seed(seed) -> int:

@@ -195,13 +195,20 @@ class SampleJob(Job):
     row = evaluate_sample's plus the policy fields, as `evaluate` writes."""
 
     policy: PolicySpec
+    stress: tuple = ()        # stress conditions (sim_eval.stress), as evaluate applies them
+    count: int = 0            # samples in the run (shuffled_image names the other sample by index)
     kind = "sample"
     prefetch = 2
 
     def run(self, worker: "Worker", ref) -> dict:
         from sim_eval.evaluate import evaluate_sample
         sample = load_sample(ref, worker.cache)
-        row = evaluate_sample(worker.policy, sample)
+        other = None
+        if "shuffled_image" in self.stress:
+            from sim_eval.stress.shuffle import other_ref
+            oref = other_ref(ref, self.count)
+            other = (lambda: load_sample(oref, worker.cache).rgb) if oref is not None else None
+        row = evaluate_sample(worker.policy, sample, self.stress, other)
         row["policy"] = worker.policy.name
         row["reads_ground_truth"] = bool(worker.policy.requirements.ground_truth)
         return row

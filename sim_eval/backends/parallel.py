@@ -208,8 +208,13 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
                       n: int | None = None, seed: int = 0, resolution: str | None = None,
                       backend: str | Backend = "local", workers: int | None = None, resume: bool = False,
                       quiet: bool = False, address: str | None = None, retries: int = DEFAULT_RETRIES,
-                      checkpoint: str | None = None, options: dict | None = None) -> dict:
+                      checkpoint: str | None = None, options: dict | None = None, stress=()) -> dict:
     """`evaluate` on a backend: same rows (timing aside), summary and run.json."""
+    from sim_eval.stress.apply import check_open_loop
+    from sim_eval.stress.conditions import parse_stress
+    st = parse_stress(list(stress))
+    check_open_loop(st)
+    stress = st.labels
     from sim_eval.evaluate import evaluate, finish_open, open_run_info
     from sim_eval.runid import check_seed, open_identity, open_run, precheck_out
     check_seed(seed)
@@ -220,16 +225,18 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
         from sim_eval.eval_data import eval_samples
         pol = spec.build()
         samples, total = eval_samples(data=data, split=split, n=n, seed=seed, resolution=resolution)
-        return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet, source=source)
+        return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet, source=source, stress=stress)
     if isinstance(backend, str):
         check_backend(backend, workers, address)
     precheck_out(out_dir, resume)
     with _Use(backend, workers, address, retries) as be:
         keys, tasks, count = sample_tasks(data, split, n, seed, resolution, ship=not be.shared_filesystem)
-        job = SampleJob(spec)
+        if "shuffled_image" in stress and not be.shared_filesystem and data is not None:
+            raise BackendError("--stress shuffled_image: needs workers that read --data from a shared disk")
+        job = SampleJob(spec, stress, count)
         be.start(job)
         pol = _policy_identity(be, spec)
-        run = open_run(out_dir, open_identity(pol, source), resume, open_run_info(pol, source, count))
+        run = open_run(out_dir, open_identity(pol, source, stress), resume, open_run_info(pol, source, count))
         done = set(run.done)
         from tqdm import tqdm
         bar = tqdm(total=count, initial=sum(1 for k in keys if k in done), disable=quiet,
