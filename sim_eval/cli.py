@@ -409,6 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dataset_backend(sub)
     _bench_workers_compat(b)
     from sim_eval.cli_report import add_report_parsers; add_report_parsers(sub)  # noqa: E702 (demo, report, --video)
+    from sim_eval.cli_stress import add_stress_parser
+    add_stress_parser(sub)
     return p
 
 

@@ -1,0 +1,52 @@
+"""`sim-eval stress`: the robustness table of a policy (thin; the work is in sim_eval.stress.robustness).
+
+    sim-eval stress --policy P (--suite S [--episodes N] | --split S [--n N]) [--conditions A:S,B ...] --out DIR
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+
+def _cmd_stress(args) -> int:
+    from sim_eval.cli import _controller_config, _policy
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.stress.conditions import parse_condition_list
+    from sim_eval.stress.robustness import format_markdown, run_stress
+    conds = parse_condition_list(args.conditions) or None      # bad names: one line, before any work
+    policy = _policy(args)
+    getattr(policy, "health_check", lambda: None)()
+    cfg = LoopConfig(ground_every=args.ground_every, controller=_controller_config(args))
+    log = (lambda m: None) if (args.quiet or args.json) else (lambda m: print(m, file=sys.stderr))
+    table = run_stress(policy, args.out, conds, suite=args.suite, episodes=args.episodes or args.n, cfg=cfg,
+                       split=args.split, n=args.n, seed=args.seed, resolution=args.resolution,
+                       resume=args.resume, quiet=args.quiet, log=log)
+    if args.json:
+        print(json.dumps(table))
+    else:
+        print(format_markdown(table))
+        print(f"table: {args.out}/robustness.json  report: {table['report']}")
+    return 0
+
+
+def add_stress_parser(sub) -> None:
+    from sim_eval.cli import _positive, _seed
+    s = sub.add_parser("stress", help="robustness table: clean + each stress condition (docs/stress.md)")
+    s.add_argument("--policy", required=True)
+    s.add_argument("--checkpoint", default=None)
+    s.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")
+    s.add_argument("--suite", default=None, help="closed loop: a suite name or file")
+    s.add_argument("--split", default=None, help="open loop: generate this split in memory")
+    s.add_argument("--n", type=_positive("--n"), default=None, help="samples (open loop) / episodes (closed loop)")
+    s.add_argument("--episodes", type=_positive("--episodes"), default=None, help="closed loop: first N episodes")
+    s.add_argument("--seed", type=_seed, default=0)
+    s.add_argument("--resolution", default=None, help="open loop: WxH (default 640x360)")
+    s.add_argument("--conditions", action="append", metavar="A[:S][+B[:S]],...",
+                   help="conditions to run (default: every sensor corruption at severities 1, 3, 5)")
+    s.add_argument("--ground-every", type=_positive("--ground-every"), default=2)
+    s.add_argument("--controller", action="append", metavar="KEY=VALUE")
+    s.add_argument("--out", required=True)
+    s.add_argument("--resume", action="store_true", help="continue the condition runs already in --out")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_stress, mllm_format=None)
