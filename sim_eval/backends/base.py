@@ -186,7 +186,7 @@ class EpisodeJob(Job):
         return {"id": spec.id, "family": spec.family, "type": scenario_type(spec), "instruction": spec.instruction,
                 "seed": spec.seed, "policy": info.get("policy"),
                 "reads_ground_truth": bool(info.get("reads_ground_truth")), "status": "sim_error", "error": error,
-                "outcome": None, "frames": [], **_timing_zero()}
+                "outcome": None, "frames": [], "stress": list(getattr(self.cfg, "stress", ()) or ()), **_timing_zero()}
 
 
 @dataclass
@@ -219,7 +219,7 @@ class SampleJob(Job):
         return {"id": s.id, "type": s.type, "family": s.family, "instruction": s.instruction,
                 "distance_m": s.distance_m, "ms": None, "status": "sim_error", "error": error, "pred_polygons": [],
                 **failed_row(s.gt_mask, s.gt_exists), "policy": info.get("policy"),
-                "reads_ground_truth": bool(info.get("reads_ground_truth"))}
+                "reads_ground_truth": bool(info.get("reads_ground_truth")), "stress": list(self.stress)}
 
 
 WARMUP_SCENARIO = {
