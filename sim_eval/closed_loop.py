@@ -155,7 +155,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                                 min((r.distance_m for r in present), default=None))
             if stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
                 yaw_rate = _yaw_rate(trajectory, dt)
-                sample = stressor.sample(sample, step, Motion(abs(speed), yaw_rate), decoy)
+                sample = stressor.sample(sample, step, Motion(abs(speed), yaw_rate), decoy, phase_m=ego[0])
             obs, sx, sy = make_observation(sample, policy)
             t1 = time.perf_counter()
             timing["render_ms"] += (t1 - t0) * 1000

@@ -15,9 +15,10 @@ from typing import Callable
 
 import numpy as np
 
+from envs.appearance import apply_appearance
 from sim_eval.errors import UserError
 from sim_eval.stress import corruptions as C
-from sim_eval.stress.conditions import PIXEL, TEMPORAL, Stress, parse_stress
+from sim_eval.stress.conditions import PIXEL, TEMPORAL, Stress, appearance_of, parse_stress
 from sim_eval.stress.text import perturb_instruction
 
 GREY = 128
@@ -51,6 +52,7 @@ class Stressor:
         lat = self.stress.severity("rolling_latency")
         self._history: deque = deque(maxlen=(lat or 0) + 1)   # clean frames, newest last
         self._last: np.ndarray | None = None                 # the last frame delivered
+        self.appearance = appearance_of(self.stress)         # scene appearance (shaded from depth), or None
 
     def instruction(self, text: str) -> str:
         """The instruction as the policy hears it (seeded by the key: said once per episode)."""
@@ -61,12 +63,20 @@ class Stressor:
         return out
 
     def frame(self, rgb: np.ndarray, step: int = 0, motion: Motion | None = None,
-              other: Callable[[], np.ndarray] | None = None) -> np.ndarray:
+              other: Callable[[], np.ndarray] | None = None, depth: np.ndarray | None = None,
+              road: np.ndarray | None = None, phase_m: float = 0.0) -> np.ndarray:
         """The frame the policy receives at `step` (rgb is never modified).
-        `other` gives another sample's/episode's frame (shuffled_image)."""
+        `other` gives another sample's/episode's frame (shuffled_image);
+        `depth`, `road` (read only) and `phase_m` (the ego's x: where the
+        street lamps are) shade the scene appearance."""
         s = self.stress
         if not s:
             return rgb
+        if self.appearance is not None:       # the scene itself: before the sensor sees it
+            if depth is None:
+                raise UserError(f"--stress {s.label}: scene appearance needs the depth buffer; these samples have none")
+            rgb = apply_appearance(rgb, depth, road, self.appearance, self.fov_deg, C.seed_of(self.key, step, "rain"),
+                                   phase_m)
         if s.temporal:
             self._history.append(rgb.copy())
         img, fresh = rgb, False          # fresh: a new array no one else holds
@@ -97,11 +107,11 @@ class Stressor:
             self._last = img if not fresh else img.copy()
         return img if fresh else img.copy()
 
-    def sample(self, sample, step: int = 0, motion: Motion | None = None, other=None):
+    def sample(self, sample, step: int = 0, motion: Motion | None = None, other=None, phase_m: float = 0.0):
         """An EvalSample with the stressed frame and instruction (GT fields shared, untouched)."""
         if not self.stress:
             return sample
-        return replace(sample, rgb=self.frame(sample.rgb, step, motion, other),
+        return replace(sample, rgb=self.frame(sample.rgb, step, motion, other, sample.depth, sample.road, phase_m),
                        instruction=self.instruction(sample.instruction))
 
 

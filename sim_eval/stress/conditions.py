@@ -22,8 +22,9 @@ SENSOR = PIXEL + FRAME
 TEMPORAL = ("frame_lost", "rolling_latency")                       # need a frame history: closed loop only
 INSTRUCTION = ("typos", "casing", "fillers", "homophones")         # sim_eval.stress.text
 CONTROL = ("text_only", "shuffled_image")                          # no severity
-KNOWN = SENSOR + INSTRUCTION + CONTROL
-NOT_YET = ("day", "dusk", "night", "fog", "rain", "sun_glare")      # scene appearance: not implemented yet
+APPEARANCE = ("dusk", "night", "fog", "rain", "sun_glare")          # scene appearance (envs.appearance)
+KNOWN = APPEARANCE + SENSOR + INSTRUCTION + CONTROL
+NOT_YET = ("day",)
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,8 @@ class Condition:
 
     @property
     def kind(self) -> str:
-        return ("instruction" if self.name in INSTRUCTION else "control" if self.name in CONTROL else "sensor")
+        return ("instruction" if self.name in INSTRUCTION else "control" if self.name in CONTROL
+                else "appearance" if self.name in APPEARANCE else "sensor")
 
     def __str__(self) -> str:
         return self.name if self.severity is None else f"{self.name}:{self.severity}"
@@ -63,6 +65,10 @@ class Stress:
                 raise UserError(f"--stress: {n} is given twice; give each condition once")
         if "text_only" in names and "shuffled_image" in names:
             raise UserError("--stress: text_only and shuffled_image replace the same frame; give one of them")
+        if "night" in names and "sun_glare" in names:
+            raise UserError("--stress: sun_glare at night makes no sense (no sun); allowed with dusk or by day")
+        if "night" in names and "dusk" in names:
+            raise UserError("--stress: night and dusk are both a time of day; give one of them")
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -89,8 +95,7 @@ class Stress:
 
 def _unknown(name: str) -> str:
     if name in NOT_YET:
-        return (f"--stress {name}: scene appearance (day, dusk, night, fog, rain, sun_glare) is not implemented yet; "
-                f"allowed: {', '.join(KNOWN)}")
+        return f"--stress {name}: day is the clean condition (no --stress); allowed: {', '.join(KNOWN)}"
     return f"--stress {name!r}: unknown stress condition; allowed: {', '.join(KNOWN)}"
 
 
@@ -136,6 +141,20 @@ def parse_condition_list(values) -> list[Stress]:
 
 
 def default_conditions(closed_loop: bool) -> list[Stress]:
-    """Every sensor corruption at severities 1, 3 and 5 (the temporal ones in closed loop only)."""
+    """Every sensor corruption at severities 1, 3 and 5 (the temporal ones in
+    closed loop only), then dusk, night, fog and rain at severity 3."""
     names = [n for n in SENSOR if closed_loop or n not in TEMPORAL]
-    return [Stress((Condition(n, s),)) for n in names for s in (1, 3, 5)]
+    return ([Stress((Condition(n, s),)) for n in names for s in (1, 3, 5)]
+            + [Stress((Condition(n, 3),)) for n in ("dusk", "night", "fog", "rain")])
+
+
+def appearance_of(stress: Stress):
+    """The scene appearance the conditions ask for (None: clear day)."""
+    from envs.appearance import Appearance
+    kw = {}
+    for c in stress.conditions:
+        if c.name in ("dusk", "night"):
+            kw.update(time_of_day=c.name, darkness=(c.severity - 1) / 4.0)
+        elif c.name in APPEARANCE:
+            kw[c.name] = c.severity / 5.0
+    return Appearance(**kw) if kw else None

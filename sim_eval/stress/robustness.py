@@ -163,9 +163,9 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
     return table
 
 
-def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple[np.ndarray, str, str]:
-    """(frame, instruction, key) the gallery shows under each condition: the
-    first episode's start frame, or the split's first sample."""
+def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
+    """(rgb, depth, road, instruction, key) the gallery shows under each
+    condition: the first episode's start frame, or the split's first sample."""
     if specs:
         from envs.families import family_module
         from envs.render import Renderer
@@ -173,7 +173,8 @@ def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple[np.n
         cam = spec.camera if not (cfg.camera_width and cfg.camera_height) else \
             replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height)
         scene = family_module(spec.family).build_scene(spec)
-        return Renderer(cam).render(scene, tuple(scene.ego_start), []).rgb.copy(), spec.instruction, spec.id
+        f = Renderer(cam).render(scene, tuple(scene.ego_start), [])
+        return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id
     from sim_eval.eval_data import eval_samples
     s = next(iter(eval_samples(split=split, n=1, seed=seed, resolution=resolution)[0]))
-    return s.rgb, s.instruction, s.id
+    return s.rgb, s.depth, s.road, s.instruction, s.id

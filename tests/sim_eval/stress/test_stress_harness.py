@@ -47,7 +47,8 @@ def _essential(row):
 def test_oracle_closed_loop_unchanged_under_sensor_corruption():
     spec = from_dict(ScenarioSpec, EPISODE)
     clean = run_episode(spec, make_policy("oracle"), CFG)
-    for stress in (("gaussian_noise:5", "lens_dirt:5"), ("camera_crash:5",), ("rolling_latency:4",)):
+    for stress in (("gaussian_noise:5", "lens_dirt:5"), ("camera_crash:5",), ("rolling_latency:4",),
+                   ("night:4", "fog:3", "rain:2")):
         row = run_episode(spec, make_policy("oracle"), replace(CFG, stress=stress))
         assert row["stress"] == list(stress)
         assert _essential(row) == _essential(clean), stress
@@ -107,14 +108,16 @@ def test_shuffled_image_shows_the_neighbour_frame():
 
 
 @pytest.mark.parametrize("flag, message", [
-    ("nope", "unknown stress condition; allowed: gaussian_noise"),
+    ("nope", "unknown stress condition; allowed: dusk, night, fog"),
     ("gaussian_noise:0", "severity must be an integer 1-5"),
     ("gaussian_noise:6", "severity must be an integer 1-5"),
     ("blur:x", "unknown stress condition"),
     ("contrast:two", "severity must be an integer 1-5"),
     ("text_only:3", "takes no severity"),
     ("typos:2+typos:3", "given twice"),
-    ("night", "not implemented yet"),
+    ("day", "day is the clean condition"),
+    ("night+sun_glare:2", "sun_glare at night makes no sense"),
+    ("fog:9", "severity must be an integer 1-5"),
 ])
 def test_cli_bad_stress_is_one_line_exit_2(flag, message, tmp_path, capsys):
     rc = main(["run", "--suite", "smoke", "--policy", "oracle", "--out", str(tmp_path / "o"), "--stress", flag,

@@ -1,0 +1,71 @@
+"""Scene appearance shaded from the render buffers: night darker and lit at the
+lamps, fog contrast falling with depth, GT untouched, bad values refused."""
+import numpy as np
+import pytest
+
+from envs.appearance import LAMP_LATERAL_M, LAMP_SPACING_M, Appearance, apply_appearance, light_map
+from envs.config import ConfigError, from_dict
+from envs.families import family_module
+from envs.render import Renderer
+from envs.spec import CameraSpec, ScenarioSpec
+from sim_eval.bench import STANDARD_CURBSIDE
+
+
+@pytest.fixture(scope="module")
+def frame():
+    spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
+    scene = family_module("curbside").build_scene(spec)
+    return Renderer(from_dict(CameraSpec, {"width": 640, "height": 360})).render(scene, tuple(scene.ego_start), [])
+
+
+def _lum(img):
+    return img.astype(float).mean(axis=2)
+
+
+def test_night_and_dusk_darker_than_day_gt_untouched(frame):
+    keep = {k: getattr(frame, k).copy() for k in ("rgb", "depth", "road", "instance")}
+    day = _lum(frame.rgb).mean()
+    dusk = _lum(apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("dusk"))).mean()
+    night = _lum(apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("night"))).mean()
+    darker = _lum(apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("night", darkness=1.0))).mean()
+    assert day > dusk > night > darker
+    for k, v in keep.items():
+        assert np.array_equal(getattr(frame, k), v), k
+
+
+def test_night_is_lit_where_the_lamps_are():
+    w, h, fov = 640, 360, 64.0
+    f = (w / 2) / np.tan(np.radians(fov) / 2)
+    col = int(round(w / 2 + f * LAMP_LATERAL_M[1] / LAMP_SPACING_M))   # the right-hand lamp at 25 m
+    at_lamp = light_map(np.full((h, w), LAMP_SPACING_M, np.float32), fov, 0.5)
+    between = light_map(np.full((h, w), 1.5 * LAMP_SPACING_M, np.float32), fov, 0.5)
+    row = h // 2 - 20                          # above the headlights' reach
+    assert at_lamp[row, col] > 3 * between[row, int(round(w / 2 + f * LAMP_LATERAL_M[1] / (1.5 * LAMP_SPACING_M)))]
+    assert at_lamp[row, col] > 3 * at_lamp[row, w // 2]
+
+
+def test_fog_reduces_contrast_more_with_depth(frame):
+    fog = apply_appearance(frame.rgb, frame.depth, frame.road, Appearance(fog=0.7))
+    clean, foggy = _lum(frame.rgb), _lum(fog)
+    ratios = []
+    for lo, hi in ((3, 12), (12, 30), (30, 80)):
+        m = (frame.depth >= lo) & (frame.depth < hi)
+        assert m.sum() > 200
+        ratios.append(foggy[m].std() / clean[m].std())
+    assert ratios[0] > ratios[1] > ratios[2] and ratios[2] < 0.5, ratios
+
+
+def test_rain_and_glare_change_rgb_only(frame):
+    for app in (Appearance(rain=0.8), Appearance(sun_glare=0.8), Appearance("dusk", sun_glare=0.5)):
+        out = apply_appearance(frame.rgb, frame.depth, frame.road, app, seed=3)
+        assert out.shape == frame.rgb.shape and not np.array_equal(out, frame.rgb)
+        assert np.array_equal(out, apply_appearance(frame.rgb, frame.depth, frame.road, app, seed=3))
+
+
+@pytest.mark.parametrize("kw, field", [({"time_of_day": "noon"}, "time_of_day"), ({"fog": 1.5}, "fog"),
+                                       ({"rain": -0.1}, "rain"), ({"fog": float("nan")}, "fog"),
+                                       ({"time_of_day": "night", "sun_glare": 0.3}, "sun_glare")])
+def test_bad_appearance_names_the_field(kw, field):
+    with pytest.raises(ConfigError) as e:
+        Appearance(**kw)
+    assert f"appearance.{field}" in str(e.value) and "\n" not in str(e.value)
