@@ -37,9 +37,6 @@ class Appearance:
     sun_glare: float = 0.0
     darkness: float = 0.5           # night/dusk: 0 (moonlit) - 1 (darkest)
 
-    def __post_init__(self) -> None:
-        self._validate("appearance")
-
     def _validate(self, path: str) -> None:
         if self.time_of_day not in TIMES:
             raise ConfigError(f"{path}.time_of_day", f"{self.time_of_day!r}; allowed: {', '.join(TIMES)}")

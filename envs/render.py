@@ -8,12 +8,14 @@ the scene; each frame only the moving vehicles are appended.
 """
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from envs import raster
+from envs.appearance import Appearance, apply_appearance
 from envs.camera import NEAR_M, Camera, CameraPose, Intrinsics
 from envs.meshes import Mesh, box_mesh, landmark_mesh
 from envs.scene import Scene
@@ -194,12 +196,16 @@ def static_geometry(scene: Scene) -> _Geometry:
 class Renderer:
     """Renders scenes through one camera configuration."""
 
-    def __init__(self, camera: Camera | CameraSpec | None = None, reuse_buffers: bool = False):
+    def __init__(self, camera: Camera | CameraSpec | None = None, reuse_buffers: bool = False,
+                 appearance: Appearance | None = None):
         """With `reuse_buffers`, every frame's arrays live in the same buffers
         (the next render overwrites them): for loops that consume a frame
         before rendering the next one. It saves a fresh 14 MB per 1600x900
-        frame, whose page faults cost about as much as the rendering."""
+        frame, whose page faults cost about as much as the rendering.
+        `appearance` (a scenario's `appearance:` block) shades the RGB from the
+        depth and road buffers; the GT buffers are the same as by clear day."""
         self.camera = camera if isinstance(camera, Camera) else Camera(camera)
+        self.appearance = None if appearance is None or appearance.is_clear_day else appearance
         self.reuse_buffers = reuse_buffers
         self._out = None
         H, W = self.camera.height, self.camera.width
@@ -256,6 +262,9 @@ class Renderer:
         rgb, depth, road, instance = self._outputs()
         counts = np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64)
         raster.resolve(self._ids, self._invz, scolor, sinst, sroad, self._sky, rgb, depth, road, instance, counts)
+        if self.appearance is not None:
+            seed = zlib.crc32(f"{x:.2f},{y:.2f},{h:.3f}".encode())      # rain streaks: per pose, so replays match
+            rgb[:] = apply_appearance(rgb, depth, road, self.appearance, cam.spec.fov_deg, seed, x)
 
         landmarks = [self._landmark_view(lm, bbox[lm.index], int(amodal[lm.index]), int(counts[lm.instance_id]),
                                          pose) for lm in scene.landmarks]

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from envs.appearance import Appearance
 from envs.config import ConfigError, check_range
 from envs.vocab import CATEGORIES, COLORS, FAMILIES, PLACES, RELATIONS, SIDES
 
@@ -107,6 +108,7 @@ class ScenarioSpec:
     targets: tuple[TargetSpec, ...] = ()
     max_steps: int = 150
     type: str | None = None  # optional label: no-target | single-target | multi-target
+    appearance: Appearance | None = None   # time of day, fog, rain, glare (envs.appearance); None: clear day
 
     def _validate(self, path: str) -> None:
         _choice(path, "family", self.family, FAMILIES)

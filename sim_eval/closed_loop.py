@@ -117,7 +117,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         scene = family.build_scene(spec)
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
-        renderer = Renderer(spec.camera, reuse_buffers=True)
+        renderer = Renderer(spec.camera, reuse_buffers=True, appearance=spec.appearance)
     except Exception as exc:
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
                 "frames": [], **timing}

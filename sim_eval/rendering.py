@@ -31,7 +31,7 @@ def find_scenario(path: str, scenario_id: str | None) -> ScenarioSpec:
 def render_scenario(spec: ScenarioSpec, overlay: bool = False, topdown: bool = False) -> tuple[np.ndarray, object]:
     """The scenario's first camera frame (optionally with GT overlay and top-down view)."""
     scene = family_module(spec.family).build_scene(spec)
-    frame = Renderer(spec.camera).render(scene, scene.ego_start)
+    frame = Renderer(spec.camera, appearance=spec.appearance).render(scene, scene.ego_start)
     img = overlay_ground_truth(frame) if overlay else frame.rgb
     if topdown:
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]), render_mode="rgb_array")

@@ -122,7 +122,7 @@ class EpisodeReplay:
         from envs.render import Renderer
         self.spec, self.row = spec, row
         self.scene = family_module(spec.family).build_scene(spec)
-        self.renderer = Renderer(spec.camera)
+        self.renderer = Renderer(spec.camera, appearance=getattr(spec, "appearance", None))
         self.trajectory = row.get("trajectory") or []
 
     def frames(self, steps=None) -> Iterator[tuple[int, object]]:

@@ -67,5 +67,39 @@ def test_rain_and_glare_change_rgb_only(frame):
                                        ({"time_of_day": "night", "sun_glare": 0.3}, "sun_glare")])
 def test_bad_appearance_names_the_field(kw, field):
     with pytest.raises(ConfigError) as e:
-        Appearance(**kw)
+        from_dict(Appearance, kw, "appearance")
     assert f"appearance.{field}" in str(e.value) and "\n" not in str(e.value)
+
+
+SCRIPT = {"scenarios": [{**STANDARD_CURBSIDE, "camera": {"width": 320, "height": 180},
+                         "appearance": {"time_of_day": "night", "fog": 0.3}}]}
+
+
+def test_scenario_appearance_block_renders_night_with_the_same_gt(tmp_path):
+    import yaml
+
+    from envs.scenario_file import load_scenario_file
+    p = tmp_path / "night.yaml"
+    p.write_text(yaml.safe_dump(SCRIPT))
+    spec = load_scenario_file(str(p)).scenarios[0]
+    assert spec.appearance == Appearance("night", fog=0.3)
+    scene = family_module(spec.family).build_scene(spec)
+    night = Renderer(spec.camera, appearance=spec.appearance).render(scene, tuple(scene.ego_start), [])
+    day = Renderer(spec.camera).render(scene, tuple(scene.ego_start), [])
+    assert night.rgb.mean() < 0.5 * day.rgb.mean()
+    assert np.array_equal(night.gt_mask, day.gt_mask) and np.array_equal(night.depth, day.depth)
+    assert np.array_equal(night.instance, day.instance) and np.array_equal(night.road, day.road)
+
+
+@pytest.mark.parametrize("block, field", [({"time_of_day": "noon"}, "time_of_day"), ({"fog": 2}, "fog"),
+                                          ({"time_of_day": "night", "sun_glare": 0.5}, "sun_glare"),
+                                          ({"haze": 0.5}, "haze")])
+def test_scenario_bad_appearance_is_one_line_naming_the_field(block, field, tmp_path, capsys):
+    import yaml
+
+    from sim_eval.cli import main
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump({"scenarios": [{**STANDARD_CURBSIDE, "appearance": block}]}))
+    rc = main(["validate", str(p)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and f"appearance.{field}" in err and len(err.splitlines()) == 1, err
