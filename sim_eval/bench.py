@@ -11,7 +11,7 @@ from envs.highway import WORLDS
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
-from sim_eval.stress.bench import bench_corruptions, corrupted_summary
+from sim_eval.stress.bench import bench_appearance, bench_corruptions, corrupted_summary
 
 STANDARD_CURBSIDE = {
     "id": "bench-curbside", "family": "curbside", "seed": 1,
@@ -68,8 +68,10 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
             key = f"render_fps_{w}x{h}" + ("" if reuse else "_fresh_buffers")
             out[key] = round(fps, 1)
         if w == 1600:   # sensor corruptions on these frames: clean and corrupted fps in one run
-            rgbs = [r.render(scene, ego, movers).rgb.copy() for ego, movers in states[:min(frames, 20)]]
-            out.update(corrupted_summary(out["render_fps_1600x900"], bench_corruptions(rgbs)))
+            fs = [r.render(scene, ego, movers) for ego, movers in states[:min(frames, 20)]]
+            fs = [(f.rgb.copy(), f.depth.copy(), f.road.copy()) for f in fs]
+            out.update(corrupted_summary(out["render_fps_1600x900"], bench_corruptions([f[0] for f in fs])))
+            out["appearance_ms_1600x900"] = bench_appearance(fs[:10])
     n_td = min(frames, 100)
     for (w, h) in ((640, 360), (1600, 900)):
         world.close()

@@ -5,8 +5,12 @@ import time
 
 import numpy as np
 
+from envs.appearance import Appearance, apply_appearance
 from sim_eval.stress.apply import Motion, Stressor
 from sim_eval.stress.conditions import SENSOR, Condition, Stress
+
+APPEARANCES = {"dusk": Appearance("dusk"), "night": Appearance("night"), "fog": Appearance(fog=0.6),
+               "rain": Appearance(rain=0.6), "sun_glare": Appearance(sun_glare=0.6)}
 
 
 def bench_corruptions(frames: list[np.ndarray], severity: int = 3, repeats: int = 1) -> dict:
@@ -36,3 +40,17 @@ def corrupted_summary(clean_fps: float, ms: dict) -> dict:
             "corrupted_render_fps_1600x900": round(1000.0 / (clean_ms + mean_ms), 1),
             "corrupted_render_fps_1600x900_slowest": round(1000.0 / (clean_ms + ms[worst]), 1),
             "corruptions_within_2ms": sorted(k for k, v in ms.items() if v <= 2.0)}
+
+
+def bench_appearance(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> dict:
+    """Median ms per frame of each appearance mode on (rgb, depth, road) frames."""
+    out = {}
+    for name, app in APPEARANCES.items():
+        apply_appearance(*frames[0], app)
+        times = []
+        for k, (rgb, depth, road) in enumerate(frames):
+            t = time.perf_counter()
+            apply_appearance(rgb, depth, road, app, seed=k, phase_m=float(k))
+            times.append((time.perf_counter() - t) * 1000)
+        out[name] = round(float(np.median(times)), 3)
+    return out
