@@ -15,13 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from envs.families import family_module
+from envs.render import Renderer
 from sim_eval.closed_loop import LoopConfig
 from sim_eval.errors import UserError
+from sim_eval.eval_data import eval_samples
 from sim_eval.evaluate import evaluate
-from sim_eval.run import run_suite
+from sim_eval.metrics import summarize
+from sim_eval.report.robustness import write_report
+from sim_eval.run import load_episodes, run_suite
+from sim_eval.runid import check_out
 from sim_eval.runlog import write_json
 from sim_eval.stress.apply import check_open_loop
 from sim_eval.stress.conditions import Stress, default_conditions
+from sim_eval.suites import suite_path
 
 OPEN_METRICS = ("msIoU", "accuracy", "N-acc")
 CLOSED_METRICS = ("msIoU", "accuracy", "N-acc", "goal_reach", "declines", "collisions")
@@ -35,7 +42,6 @@ def run_dir_name(stress: Stress) -> str:
 
 def _frame_metrics(rows: list[dict]) -> dict:
     """msIoU, accuracy and N-acc over the grounded frames of closed-loop rows."""
-    from sim_eval.metrics import summarize
     frames = [{"gt_exists": f["gt_type"] != "no-target", "pred_exists": f["pred_exists"], "iou": f["iou"],
                "intersection": f["intersection"], "union": f["union"], "type": f["gt_type"],
                "distance_m": f.get("distance_m"), "ms": f.get("ms"), "invalid": f.get("invalid", 0)}
@@ -121,7 +127,6 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
     """Clean + each condition on `policy` (one object, built once): closed loop
     on `suite`, or open loop on `split`. Writes the table, its markdown and the
     report; returns the table."""
-    from sim_eval.runid import check_out
     if (suite is None) == (split is None):
         raise UserError("stress: give exactly one of --suite S (closed loop) or --split S (open loop)")
     closed = suite is not None
@@ -133,8 +138,6 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
     entries = []
     specs = None
     if closed:
-        from sim_eval.run import load_episodes
-        from sim_eval.suites import suite_path
         specs = load_episodes(suite_path(suite), episodes)
     cfg = cfg or LoopConfig()
     for st in [Stress()] + [c for c in conds if c]:
@@ -146,7 +149,6 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
                           suite=suite)
             m = closed_metrics(s, _rows(d))
         else:
-            from sim_eval.eval_data import eval_samples
             samples, total = eval_samples(split=split, n=n, seed=seed, resolution=resolution)
             s = evaluate(policy, samples, d, resume=resume, total=total, quiet=True, stress=st.labels)
             m = open_metrics(s)
@@ -156,7 +158,6 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
     table = build_table("closed-loop" if closed else "open-loop", entries, info)
     write_json(out / TABLE_FILE, table)
     (out / MARKDOWN_FILE).write_text(format_markdown(table))
-    from sim_eval.report.robustness import write_report
     table["report"] = str(write_report(out, table, gallery_frame(specs, cfg, split, seed, resolution),
                                        [Stress()] + conds))
     write_json(out / TABLE_FILE, table)
@@ -167,14 +168,11 @@ def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
     """(rgb, depth, road, instruction, key) the gallery shows under each
     condition: the first episode's start frame, or the split's first sample."""
     if specs:
-        from envs.families import family_module
-        from envs.render import Renderer
         spec = specs[0]
         cam = spec.camera if not (cfg.camera_width and cfg.camera_height) else \
             replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height)
         scene = family_module(spec.family).build_scene(spec)
         f = Renderer(cam).render(scene, tuple(scene.ego_start), [])
         return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id
-    from sim_eval.eval_data import eval_samples
     s = next(iter(eval_samples(split=split, n=1, seed=seed, resolution=resolution)[0]))
     return s.rgb, s.depth, s.road, s.instruction, s.id
