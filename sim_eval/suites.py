@@ -289,6 +289,8 @@ def _plain(spec: ScenarioSpec) -> dict:
     for lm in d["landmarks"]:
         for k in [k for k, v in lm.items() if v is None]:
             del lm[k]
+    if d.get("appearance") is None:      # clear day: no appearance block
+        d.pop("appearance", None)
     return d
 
 
