@@ -40,7 +40,7 @@ def heatmap_png(table: dict) -> bytes:
 
 
 def gallery(frame: np.ndarray, depth, road, instruction: str, key: str, conditions: list[Stress],
-            width: int = 320) -> list:
+            other: np.ndarray | None = None, width: int = 320) -> list:
     """(label, PNG bytes, caption) of the frame under each condition. Whole-frame
     conditions are run over a short moving sequence and shown at the first
     step they change the frame."""
@@ -48,12 +48,13 @@ def gallery(frame: np.ndarray, depth, road, instruction: str, key: str, conditio
     out = []
     for st in conditions:
         stressor = Stressor(st, key, 64.0)
-        img = stressor.frame(frame, 0, depth=depth, road=road)
+        shown = (lambda: other) if other is not None else (lambda: np.full_like(frame, 96))
+        img = stressor.frame(frame, 0, other=shown, depth=depth, road=road)
         note = ""
         if any(st.has(n) for n in FRAME):
             for k in range(1, 60):
                 moved = np.roll(frame, 6 * k, axis=1)
-                img = stressor.frame(moved, k, depth=None if depth is None else np.roll(depth, 6 * k, axis=1),
+                img = stressor.frame(moved, k, other=shown, depth=None if depth is None else np.roll(depth, 6 * k, axis=1),
                                      road=None if road is None else np.roll(road, 6 * k, axis=1))
                 if not np.array_equal(img, moved):
                     note = f" (step {k}: not the frame of that step)"
@@ -90,10 +91,10 @@ def write_report(out_dir, table: dict, frame_info, conditions: list[Stress]) -> 
     out = Path(out_dir)
     png = heatmap_png(table)
     (out / HEATMAP_FILE).write_bytes(png)
-    frame, depth, road, instruction, key = frame_info
+    frame, depth, road, instruction, key, other = frame_info
     figs = "".join(f"<figure><img src='{_uri(p)}' alt='{html.escape(label)}'><figcaption><b>{html.escape(label)}"
                    f"</b><br>{html.escape(cap)}</figcaption></figure>"
-                   for label, p, cap in gallery(frame, depth, road, instruction, key, conditions))
+                   for label, p, cap in gallery(frame, depth, road, instruction, key, conditions, other))
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>Robustness: {html.escape(str(table.get('policy')))}</title>
 <style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse;font-size:12px}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}} figure{{display:inline-block;margin:4px;width:330px;

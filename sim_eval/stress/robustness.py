@@ -28,6 +28,7 @@ from sim_eval.runid import check_out
 from sim_eval.runlog import write_json
 from sim_eval.stress.apply import check_open_loop
 from sim_eval.stress.conditions import Stress, default_conditions
+from sim_eval.stress.decoy import decoy_frame_fn
 from sim_eval.suites import suite_path
 
 OPEN_METRICS = ("msIoU", "accuracy", "N-acc")
@@ -165,14 +166,16 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
 
 
 def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
-    """(rgb, depth, road, instruction, key) the gallery shows under each
-    condition: the first episode's start frame, or the split's first sample."""
+    """(rgb, depth, road, instruction, key, other rgb) the gallery shows under
+    each condition: the first episode's start frame (other: its decoy
+    episode's), or the split's first sample (other: the second's)."""
     if specs:
         spec = specs[0]
         cam = spec.camera if not (cfg.camera_width and cfg.camera_height) else \
             replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height)
+        spec = replace(spec, camera=cam)
         scene = family_module(spec.family).build_scene(spec)
-        f = Renderer(cam).render(scene, tuple(scene.ego_start), [])
-        return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id
-    s = next(iter(eval_samples(split=split, n=1, seed=seed, resolution=resolution)[0]))
-    return s.rgb, s.depth, s.road, s.instruction, s.id
+        f = Renderer(cam, appearance=spec.appearance).render(scene, tuple(scene.ego_start), [])
+        return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id, decoy_frame_fn(spec)()
+    first, *rest = list(eval_samples(split=split, n=2, seed=seed, resolution=resolution)[0])
+    return first.rgb, first.depth, first.road, first.instruction, first.id, (rest[0] if rest else first).rgb

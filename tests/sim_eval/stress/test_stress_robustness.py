@@ -28,18 +28,18 @@ class BrightFrame(Policy):
 
 
 def test_stress_open_loop_table_and_report(tmp_path):
-    conds = parse_condition_list(["brightness:5,gaussian_noise:1", "text_only"])
+    conds = parse_condition_list(["brightness:5,gaussian_noise:1", "text_only", "shuffled_image,night:2"])
     table = run_stress(BrightFrame(), tmp_path, conds, split="val", n=4, seed=2, resolution="320x180")
     saved = json.loads((tmp_path / "robustness.json").read_text())
     assert [r["condition"] for r in saved["conditions"]] == ["clean", "brightness:5", "gaussian_noise:1",
-                                                            "text_only"]
+                                                            "text_only", "shuffled_image", "night:2"]
     rows = {r["condition"]: r for r in saved["conditions"]}
     assert rows["clean"]["metrics"]["msIoU"] == 100.0
     assert rows["gaussian_noise:1"]["resilience"]["msIoU"] == 1.0           # the oracle path: unchanged
     bright = rows["brightness:5"]
     assert bright["metrics"]["msIoU"] < 100.0                               # declines everything when bright
     assert bright["resilience"]["msIoU"] == pytest.approx(bright["metrics"]["msIoU"] / 100.0, abs=1e-4)
-    mean = sum(r["metrics"]["msIoU"] for r in saved["conditions"][1:]) / 3
+    mean = sum(r["metrics"]["msIoU"] for r in saved["conditions"][1:]) / 5
     assert saved["mean"]["msIoU"] == pytest.approx(mean, abs=1e-3)
     assert saved["mRR"] == saved["mean_resilience"]["msIoU"]
     for c in ("brightness-5", "gaussian_noise-1", "text_only", "clean"):
@@ -48,7 +48,7 @@ def test_stress_open_loop_table_and_report(tmp_path):
     md = (tmp_path / "robustness.md").read_text()
     assert "| brightness:5 |" in md and "mean (stressed)" in md
     doc = (tmp_path / REPORT_FILE).read_text()
-    assert doc.count("<figure>") == 4 and 'id="heatmap"' in doc and "data:image/png;base64," in doc
+    assert doc.count("<figure>") == 6 and 'id="heatmap"' in doc and "data:image/png;base64," in doc
     assert "brightness:5" in doc and table["report"].endswith(REPORT_FILE)
     assert (tmp_path / "robustness_heatmap.png").read_bytes()[:4] == b"\x89PNG"
 
