@@ -71,7 +71,63 @@ def _up(a: np.ndarray, w: int, h: int) -> np.ndarray:
 def light_map(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float = 0.0, step: int = 4):
     """(H, W) light level for night: ambient fading with range + headlights + lamps."""
     h, w = depth.shape
-    z = np.minimum(_small(depth, step), 400.0).astype(np.float32)
+    return _up(_small_light(depth, fov_deg, darkness, phase_m, step), w, h)
+
+
+def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None, app: Appearance,
+                     fov_deg: float = 64.0, seed: int = 0, phase_m: float = 0.0) -> np.ndarray:
+    """The frame under `app` (rgb is not modified; depth/road only read).
+    Saturating uint8 OpenCV ops where it can (rain works in float32)."""
+    if app.is_clear_day:
+        return rgb.copy()
+    h, w = depth.shape
+    img = rgb
+    sky = None
+    if app.time_of_day != "day":
+        sky = ~np.isfinite(depth)
+    if app.time_of_day == "night":
+        step = 4
+        light = np.minimum(_small_light(depth, fov_deg, app.darkness, phase_m, step), 1.2)
+        tint = (1.0, 0.95, 0.8)                                              # warm lamps
+        small = cv2.merge([np.clip(light * (200.0 * t), 0, 255).astype(np.uint8) for t in tint])
+        img = cv2.multiply(img, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
+        img[sky] = NIGHT_SKY.astype(np.uint8)
+    elif app.time_of_day == "dusk":
+        g = 0.65 - 0.3 * app.darkness
+        img = cv2.multiply(img, (1.05 * g, 0.85 * g, 0.7 * g, 0))
+        rows = np.nonzero(sky.any(axis=1))[0]
+        if len(rows):
+            t = np.linspace(0, 1, h, dtype=np.float32)[:, None]
+            grad = ((1 - t) * DUSK_SKY * 0.6 + t * DUSK_SKY).astype(np.uint8)        # (h, 3)
+            ys, xs = np.nonzero(sky[:rows.max() + 1])
+            img[ys, xs] = grad[ys]
+    if app.rain > 0:
+        r = app.rain
+        f = img.astype(np.float32)
+        grey = f.mean(axis=2, keepdims=True)
+        f = (f * (1 - 0.35 * r) + grey * 0.35 * r) * (1 - 0.3 * r)             # darker, washed out
+        if road is not None:                                                   # wet road: a sheen of the sky
+            f[road] += 60.0 * r * (1.0 if app.time_of_day == "day" else 0.3)
+        f += _streaks(h, w, r, seed)[..., None]
+        img = np.clip(f, 0, 255).astype(np.uint8)
+    if app.fog > 0:
+        t = cv2.exp((-FOG_BETA * app.fog) * np.minimum(depth, 1e4).astype(np.float32))
+        t8 = cv2.convertScaleAbs(t, alpha=255.0)
+        t3 = cv2.merge([t8, t8, t8])
+        col = (205, 208, 212) if app.time_of_day == "day" else (120, 110, 105) if app.time_of_day == "dusk" \
+            else (30, 32, 38)
+        img = cv2.add(cv2.multiply(img, t3, scale=1.0 / 255.0),
+                      cv2.multiply(cv2.bitwise_not(t3), (*col, 0), scale=1.0 / 255.0))
+    if app.sun_glare > 0:
+        img = cv2.add(img, _glare(h, w, round(app.sun_glare, 3)))
+    return img if img is not rgb else rgb.copy()
+
+
+def _small_light(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
+    """The night light map at 1/step resolution (see light_map)."""
+    h, w = depth.shape
+    zs = _small(depth, step)
+    z = np.minimum(zs, 400.0).astype(np.float32)
     xn, yn = _rays(w, h, fov_deg, step)
     xn, yn = xn[:, :z.shape[1]], yn[:z.shape[0]]
     lat = xn * z
@@ -84,44 +140,8 @@ def light_map(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float
         for ly in LAMP_LATERAL_M:
             lamps += np.exp(-((z - lx) ** 2 + (lat - ly) ** 2) / (2 * LAMP_RADIUS_M ** 2))
     light = ambient + head + 0.95 * np.minimum(lamps, 1.0)
-    light[~np.isfinite(_small(depth, step))] = 0.0
-    return _up(light.astype(np.float32), w, h)
-
-
-def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None, app: Appearance,
-                     fov_deg: float = 64.0, seed: int = 0, phase_m: float = 0.0) -> np.ndarray:
-    """The frame under `app` (rgb is not modified; depth/road only read)."""
-    if app.is_clear_day:
-        return rgb.copy()
-    h, w = depth.shape
-    img = rgb.astype(np.float32)
-    sky = ~np.isfinite(depth)
-    if app.time_of_day == "night":
-        light = light_map(depth, fov_deg, app.darkness, phase_m)
-        img *= np.minimum(light, 1.2)[..., None] * np.array([1.0, 0.95, 0.8], np.float32)  # warm lamps
-        img[sky] = NIGHT_SKY
-    elif app.time_of_day == "dusk":
-        g = 0.65 - 0.3 * app.darkness
-        img *= np.array([1.05, 0.85, 0.7], np.float32) * g
-        t = np.linspace(0, 1, h, dtype=np.float32)[:, None, None]
-        sky_col = (1 - t) * DUSK_SKY * 0.6 + t * DUSK_SKY
-        img = np.where(sky[..., None], np.broadcast_to(sky_col, img.shape), img)
-    if app.rain > 0:
-        r = app.rain
-        grey = img.mean(axis=2, keepdims=True)
-        img = (img * (1 - 0.35 * r) + grey * 0.35 * r) * (1 - 0.3 * r)      # darker, washed out
-        if road is not None:                                                 # wet road: a sheen of the sky
-            sheen = 60.0 * r * (1.0 if app.time_of_day == "day" else 0.3)
-            img[road] += sheen
-        img += _streaks(h, w, r, seed)[..., None]
-    if app.fog > 0:
-        t = np.exp(-FOG_BETA * app.fog * np.minimum(depth, 1e4)).astype(np.float32)[..., None]
-        col = np.array([205, 208, 212] if app.time_of_day == "day" else [120, 110, 105] if app.time_of_day == "dusk"
-                       else [30, 32, 38], np.float32)
-        img = img * t + col * (1 - t)
-    if app.sun_glare > 0:
-        img += _glare(h, w, app.sun_glare)[..., None] * np.array([1.0, 0.95, 0.8], np.float32)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    light[~np.isfinite(zs)] = 0.0
+    return light.astype(np.float32)
 
 
 def _streaks(h: int, w: int, rain: float, seed: int) -> np.ndarray:
@@ -142,4 +162,5 @@ def _glare(h: int, w: int, g: float) -> np.ndarray:
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     cx, cy = 0.72 * w, 0.3 * h
     r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (0.18 * w) ** 2
-    return (g * (230.0 * np.exp(-r2) + 35.0)).astype(np.float32)
+    v = g * (230.0 * np.exp(-r2) + 35.0)
+    return np.clip(np.round(np.stack([v, v * 0.95, v * 0.8], axis=2)), 0, 255).astype(np.uint8)   # warm
