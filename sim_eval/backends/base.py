@@ -188,7 +188,7 @@ class EpisodeJob(Job):
         return {"id": spec.id, "family": spec.family, "type": scenario_type(spec), "instruction": spec.instruction,
                 "seed": spec.seed, "policy": info.get("policy"),
                 "reads_ground_truth": bool(info.get("reads_ground_truth")), "status": "sim_error", "error": error,
-                "outcome": None, "frames": [], **_timing_zero()}
+                "outcome": None, "frames": [], "stress": list(getattr(self.cfg, "stress", ()) or ()), **_timing_zero()}
 
 
 @dataclass
@@ -197,13 +197,20 @@ class SampleJob(Job):
     row = evaluate_sample's plus the policy fields, as `evaluate` writes."""
 
     policy: PolicySpec
+    stress: tuple = ()        # stress conditions (sim_eval.stress), as evaluate applies them
+    count: int = 0            # samples in the run (shuffled_image names the other sample by index)
     kind = "sample"
     prefetch = 2
 
     def run(self, worker: "Worker", ref) -> dict:
         from sim_eval.open_loop import evaluate_sample
         sample = load_sample(ref, worker.cache)
-        row = evaluate_sample(worker.policy, sample)
+        other = None
+        if "shuffled_image" in self.stress:
+            from sim_eval.stress.shuffle import other_ref
+            oref = other_ref(ref, self.count)
+            other = (lambda: load_sample(oref, worker.cache).rgb) if oref is not None else None
+        row = evaluate_sample(worker.policy, sample, self.stress, other)
         row["policy"] = worker.policy.name
         row["reads_ground_truth"] = bool(worker.policy.requirements.ground_truth)
         return row
@@ -214,7 +221,7 @@ class SampleJob(Job):
         return {"id": s.id, "type": s.type, "family": s.family, "instruction": s.instruction,
                 "distance_m": s.distance_m, "ms": None, "status": "sim_error", "error": error, "pred_polygons": [],
                 **failed_row(s.gt_mask, s.gt_exists), "policy": info.get("policy"),
-                "reads_ground_truth": bool(info.get("reads_ground_truth"))}
+                "reads_ground_truth": bool(info.get("reads_ground_truth")), "stress": list(self.stress)}
 
 
 WARMUP_SCENARIO = {
