@@ -142,11 +142,11 @@ def correlate(points: list[PolicyPoint], n_boot: int = 2000, seed: int = 0) -> l
     return out
 
 
-def _f(v) -> str:
+def fmt_corr(v) -> str:
     return "-" if v is None else f"{v:+.2f}"
 
 
-def _ci(c) -> str:
+def fmt_corr_ci(c) -> str:
     return "" if c is None else f" [{c[0]:+.2f}, {c[1]:+.2f}]"
 
 
@@ -155,7 +155,7 @@ def format_table(points: list[PolicyPoint], rows: list[Correlation]) -> str:
              f"{'open-loop':10s} {'closed-loop':16s} {'n':>3s}  {'Spearman [95% CI]':24s} {'Pearson [95% CI]':24s}"]
     for c in rows:
         lines.append(f"{c.open_metric:10s} {c.closed_metric:16s} {c.n:>3d}  "
-                     f"{(_f(c.spearman) + _ci(c.spearman_ci)):24s} {(_f(c.pearson) + _ci(c.pearson_ci)):24s}")
+                     f"{(fmt_corr(c.spearman) + fmt_corr_ci(c.spearman_ci)):24s} {(fmt_corr(c.pearson) + fmt_corr_ci(c.pearson_ci)):24s}")
     return "\n".join(lines)
 
 
@@ -164,7 +164,16 @@ def as_json(points: list[PolicyPoint], rows: list[Correlation]) -> dict:
 
 
 def scatter_png(points: list[PolicyPoint], rows: list[Correlation], path: str | Path) -> Path:
-    """A grid of scatter plots: open-loop metrics (columns) against closed-loop ones (rows)."""
+    """A grid of scatter plots (open-loop metrics in columns, closed-loop ones in rows) written to `path`."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(scatter_png_bytes(points, rows))
+    return out
+
+
+def scatter_png_bytes(points: list[PolicyPoint], rows: list[Correlation]) -> bytes:
+    """The scatter grid as PNG bytes (for the report, which inlines its images)."""
+    import io
     import matplotlib
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
@@ -181,7 +190,7 @@ def scatter_png(points: list[PolicyPoint], rows: list[Correlation], path: str | 
                     ax.scatter([a], [b], s=22, color=colours[k], marker=markers[(k // 10) % len(markers)],
                                label=p.label if (i, j) == (0, 0) else None)
             c = by[(om, cm)]
-            ax.set_title(f"rho {_f(c.spearman)}  r {_f(c.pearson)}", fontsize=8)
+            ax.set_title(f"rho {fmt_corr(c.spearman)}  r {fmt_corr(c.pearson)}", fontsize=8)
             ax.set_xlim(-5, 105)
             ax.set_ylim(-5, 105)
             ax.set_xlabel(om, fontsize=8)
@@ -190,10 +199,9 @@ def scatter_png(points: list[PolicyPoint], rows: list[Correlation], path: str | 
             ax.grid(True, lw=0.3, alpha=0.6)
     fig.legend(fontsize=7, frameon=False, loc="center right")
     fig.tight_layout(rect=(0, 0, len(OPEN_METRICS) * 2.6 / (len(OPEN_METRICS) * 2.6 + 2.6), 1))
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, format="png")
-    return out
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
 
 
 def run_correlate(dirs: list[str], plot: str | None = None, n_boot: int = 2000,

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from envs.errors import InputError
+from sim_eval import correlate
 from sim_eval.report import charts
 from sim_eval.report.gallery import (Picture, SampleSource, closed_loop_pictures, failure_frame, gallery_frame,
                                      open_loop_picture, png_uri)
@@ -584,6 +585,27 @@ def _unique_names(runs: list[RunData]) -> None:
             seen[r.name] = 1
 
 
+def _correlation_section(dirs: list[Path]) -> str:
+    """With open- and closed-loop runs of enough policies: how well each open-loop
+    metric predicts each closed-loop one (sim_eval.correlate), table and scatter."""
+    try:
+        points = correlate.pair_runs([correlate.load_run(d) for d in dirs])
+    except InputError as exc:
+        return f"<p class='muted'>No correlation: {_e(exc)}</p>"
+    if len(points) < correlate.MIN_POLICIES:
+        return (f"<p class='muted'>Needs an open-loop (<code>eval</code>) and a closed-loop (<code>run</code>) run of "
+                f"at least {correlate.MIN_POLICIES} policies; {len(points)} paired here.</p>")
+    rows = correlate.correlate(points, n_boot=500)
+    table = _table(["open loop", "closed loop", "Spearman [95% CI]", "Pearson [95% CI]"],
+                   [[c.open_metric, c.closed_metric,
+                     f"{correlate.fmt_corr(c.spearman)} {correlate.fmt_corr_ci(c.spearman_ci)}",
+                     f"{correlate.fmt_corr(c.pearson)} {correlate.fmt_corr_ci(c.pearson_ci)}"] for c in rows])
+    png = correlate.scatter_png_bytes(points, rows)
+    names = ", ".join(_e(p.label) for p in points)
+    return (f"<p>{len(points)} policies: {names}. Intervals bootstrap over policies.</p>{table}"
+            f"{_img(png_uri(png), 'open-loop against closed-loop metrics, one point per policy')}")
+
+
 def build_report(run_dirs, out: str | Path | None = None, *, title: str | None = None, gallery_max: int = 24,
                  failures_max: int = 8, trajectories_max: int = 60, width: int = 480, quiet: bool = False,
                  log=None) -> ReportResult:
@@ -633,6 +655,7 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
         sec["gallery"] = sec["failures"] = "<p class='muted'>No usable rows.</p>"
     sec["charts"] = ("<div class='grid'>" + "".join(f"<div>{_img(png_uri(png), name)}</div>" for name, png in chart_imgs)
                      + "</div>") if chart_imgs else "<p class='muted'>Nothing to chart.</p>"
+    sec["correlation"] = _correlation_section(dirs)
     sec["videos"] = _videos_section(runs, out_path)
     sec["skipped"] = _skipped_section(runs, pics.problems)
 
@@ -640,7 +663,8 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
     meta = "; ".join(f"{_e(r.label)}: {_e(r.kind)}, {len(r.rows)} rows from <code>{_e(r.path)}</code>" for r in runs)
     heads = [("summary-closed-loop", "Closed loop: summary"), ("summary-open-loop", "Open loop: summary"),
              ("charts", "Charts by type and family"), ("gallery", "Gallery"), ("failures", "Failures by outcome"),
-             ("trajectories", "Trajectories"), ("timelines", "Timelines"), ("videos", "Videos"),
+             ("trajectories", "Trajectories"), ("timelines", "Timelines"),
+             ("correlation", "Open loop against closed loop"), ("videos", "Videos"),
              ("skipped", "Skipped rows and problems")]
     order = heads if closed or not opened else [heads[1], heads[0]] + heads[2:]
     nav = " &middot; ".join(f'<a href="#{k}">{_e(v)}</a>' for k, v in order)

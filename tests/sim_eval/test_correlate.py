@@ -85,3 +85,22 @@ def test_user_errors_are_one_line(tmp_path, capsys):
     assert "at least 3 policies" in err and len(err.strip().splitlines()) == 1
     assert main(["correlate", str(tmp_path / "nope")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_the_report_of_open_and_closed_runs_of_three_policies_draws_the_correlation(tmp_path):
+    import sim_eval
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.report.html import build_report
+    dirs = []
+    samples = sim_eval.benchmark_samples("val", n=3, resolution="320x180")
+    for name in ("oracle", "no-target", "lane-ahead"):
+        sim_eval.evaluate(name, samples, out=tmp_path / f"{name}-open")
+        sim_eval.run_suite("smoke", name, out=tmp_path / f"{name}-closed", episodes=1,
+                           loop=LoopConfig(camera_width=320, camera_height=180))
+        dirs += [tmp_path / f"{name}-open", tmp_path / f"{name}-closed"]
+    page = build_report(dirs, tmp_path / "report.html", quiet=True, gallery_max=1, trajectories_max=1).path.read_text()
+    section = page.split('<section id="correlation">', 1)[1].split("</section>", 1)[0]
+    assert "3 policies: oracle, no-target, lane-ahead" in section and "<img " in section
+    assert "Spearman" in section
+    two = build_report(dirs[:4], tmp_path / "two.html", quiet=True, gallery_max=1, trajectories_max=1).path.read_text()
+    assert "at least 3 policies; 2 paired here" in two
