@@ -548,5 +548,15 @@ class GoalController:
         return self.state.goal is None
 
     @property
+    def phase(self) -> str:
+        """What the controller is doing: searching (no goal), approaching (a goal, not
+        yet committed), committed (latched on its goal) or arrived."""
+        if self.state.arrived:
+            return "arrived"
+        if self.state.latched:
+            return "committed"
+        return "approaching" if self.state.goal is not None else "searching"
+
+    @property
     def arrived(self) -> bool:
         return self.state.arrived

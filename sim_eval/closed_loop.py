@@ -197,6 +197,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                 frames[-1]["server_ms"] = pred.meta["server_ms"]
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
+            frames[-1]["ctrl"] = ctrl.phase              # the controller's state after this grounding
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
             timing["control_ms"] += (time.perf_counter() - t2) * 1000

@@ -1,5 +1,6 @@
 """Per-episode timeline: the policy's existence probability and IoU per
-grounding, the controller's goal error, and its commit, against time."""
+grounding, the controller's goal error, its state (searching, approaching,
+committed, arrived) and its commit, against time."""
 from __future__ import annotations
 
 import numpy as np
@@ -21,21 +22,36 @@ def timeline_series(row: dict) -> dict:
     return {"t": [f["step"] * dt for f in frames], "exist_prob": [f.get("exist_prob") for f in frames],
             "iou": [f.get("iou") for f in frames], "gt_present": [f.get("gt_type") != "no-target" for f in frames],
             "goal_t": [t for t, _ in goal], "goal_error_m": [e for _, e in goal],
-            "commit_s": None if row.get("commit_step") is None else row["commit_step"] * dt}
+            "commit_s": None if row.get("commit_step") is None else row["commit_step"] * dt,
+            "ctrl": [f.get("ctrl") for f in frames]}
+
+
+PHASE_COLORS = {"searching": "#d9d9d9", "approaching": "#9ecae1", "committed": "#3182bd", "arrived": "#31a354"}
 
 
 def timeline_png(row: dict, title: str | None = None) -> bytes:
     s = timeline_series(row)
-    fig = _figure(6.4, 2.4)
-    ax = fig.add_subplot(1, 1, 1)
+    fig = _figure(6.4, 2.7)
+    ax, strip = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": (6, 1)})
     t = s["t"]
+    for i, phase in enumerate(s["ctrl"]):            # the controller's state, one band per grounding
+        if phase in PHASE_COLORS:
+            end = t[i + 1] if i + 1 < len(t) else t[i] + (t[1] - t[0] if len(t) > 1 else 0.4)
+            strip.axvspan(t[i], end, color=PHASE_COLORS[phase], lw=0)
+    strip.set_yticks([])
+    strip.set_ylabel("ctrl", fontsize=7)
+    for phase, colour in PHASE_COLORS.items():
+        strip.plot([], [], color=colour, lw=4, label=phase)
+    if any(s["ctrl"]):
+        strip.legend(fontsize=5, frameon=False, ncol=4, loc="upper right")
+    strip.tick_params(labelsize=7)
     for i, present in enumerate(s["gt_present"]):    # shade (light red) the groundings with the target in view
         if present and i + 1 < len(t):
             ax.axvspan(t[i], t[i + 1], color="#fde0dd", lw=0)
     ax.plot(t, [v if v is not None else np.nan for v in s["exist_prob"]], "-o", ms=2, lw=1, label="exist_prob")
     ax.plot(t, s["iou"], "-s", ms=2, lw=1, label="IoU")
     ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel("time, s", fontsize=8)
+    strip.set_xlabel("time, s", fontsize=8)
     if s["commit_s"] is not None:
         ax.axvline(s["commit_s"], color="k", ls="--", lw=0.8, label="commit")
     handles, labels = ax.get_legend_handles_labels()

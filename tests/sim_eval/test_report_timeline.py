@@ -20,3 +20,22 @@ def test_timeline_series_times_goal_error_and_commit():
 def test_timeline_png():
     assert timeline_png(ROW)[:8] == b"\x89PNG\r\n\x1a\n"
     assert timeline_png({"id": "empty", "frames": [], "outcome": None})[:4] == b"\x89PNG"
+
+
+def test_the_timeline_carries_the_controller_state_of_each_grounding():
+    row = dict(ROW, frames=[dict(f, ctrl=c) for f, c in zip(ROW["frames"], ("searching", "committed"))])
+    assert timeline_series(row)["ctrl"] == ["searching", "committed"]
+    assert timeline_png(row) != timeline_png(ROW)           # the state strip is drawn
+
+
+def test_closed_loop_frames_record_the_controller_phase():
+    from policies.registry import make_policy
+    from sim_eval.closed_loop import LoopConfig, run_episode
+    from sim_eval.run import load_episodes
+    from sim_eval.suites import suite_path
+    spec = load_episodes(suite_path("smoke"), 1)[0]
+    row = run_episode(spec, make_policy("oracle"), LoopConfig(camera_width=320, camera_height=180))
+    phases = [f["ctrl"] for f in row["frames"]]
+    assert phases[0] in ("searching", "approaching") and set(phases) <= {"searching", "approaching", "committed",
+                                                                          "arrived"}
+    assert row["outcome"] == "success" and "approaching" in phases
