@@ -56,7 +56,7 @@ from envs.render import Renderer
 from envs.sample_layout import _clip_to_image, _Layout, _layout_placed, _signed_area2, _View
 from envs.sample_plans import _PLANNERS
 from envs.spec import CameraSpec, EgoSpec, ScenarioSpec, TargetSpec
-from sim_eval.coco_masks import encode_segmentation, mask_box
+from envs.coco_masks import encode_segmentation, mask_box
 
 SPLITS = ("train", "val", "test", "test-paraphrase")
 SPLIT_CODES = {"train": 101, "val": 102, "test": 103, "test-paraphrase": 104}
@@ -67,7 +67,7 @@ DEFAULT_SIZES = {"train": 14973, "val": 1413, "test": 758, "test-paraphrase": 75
 @lru_cache(maxsize=1)
 def generator_fingerprint() -> str:
     """A hash of the generator's source (every module of `envs`, and the COCO
-    mask encoder sim_eval.coco_masks that writes the records): caches of
+    mask encoder envs.coco_masks that writes the records): caches of
     generated samples (training stores) are keyed by it, so that editing the
     generator never silently reuses samples drawn by an older version."""
     import hashlib

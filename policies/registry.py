@@ -24,16 +24,12 @@ import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
-from envs.errors import InputError
 from policies.base import Policy
+from policies.errors import PolicyError
 
 Factory = Callable[..., Policy]
 ENTRY_POINT_GROUP = "sim_eval.policies"
 BUILTIN, ENTRY_POINT, RUNTIME, IMPORT_PATH = "built-in", "entry point", "registered", "import path"
-
-
-class PolicyError(InputError):
-    """A policy that cannot be named, found or built: one line, CLI exit 2."""
 
 
 @dataclass(frozen=True)

@@ -24,16 +24,15 @@ from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.open_loop import EvalSample, make_observation
-from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
+from sim_eval.failures import InvalidPrediction, PolicyTimeout, classify_exception, meta_error
 from sim_eval.metrics.temporal import episode_temporal
-from sim_eval.report.runs import row_polygons
+from sim_eval.rows import OUTCOMES, row_polygons  # noqa: F401 (OUTCOMES: also closed_loop's name)
 from sim_eval.scoring import score
 from sim_eval.solvability import amodal_polygons, row_fields
 from sim_eval.stress.apply import Motion, Stressor
 from sim_eval.stress.conditions import parse_stress
 from sim_eval.stress.decoy import decoy_frame_fn
 
-OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
 STOP_SPEED = 0.5
 
 
@@ -58,10 +57,6 @@ class LoopConfig:
                 and 0 <= self.pass_margin_m <= 1000):
             raise ConfigError("pass_margin_m", f"{self.pass_margin_m!r} is out of range; allowed: 0 to 1000")
         object.__setattr__(self, "stress", parse_stress(list(self.stress)).labels)   # unknown name: UserError
-
-
-class PolicyTimeout(Exception):
-    pass
 
 
 def scenario_type(spec: ScenarioSpec) -> str:

@@ -1,7 +1,7 @@
 """Check an exported GRiN-Sim directory's COCO annotations against its PNG masks.
 
 Every annotation's `segmentation` is decoded (by pycocotools, as users'
-loaders do, or by sim_eval.coco_masks, which needs numpy only: the export
+loaders do, or by envs.coco_masks, which needs numpy only: the export
 checks itself that way) and compared with the sample's `gt_file`: the mask
 must lie inside it, `area` must be its pixel count, `bbox` its box, and the
 union of an image's annotations must equal the PNG. One line per problem.
@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from envs.errors import InputError
-from sim_eval.coco_masks import decode_segmentation, mask_box
+from envs.coco_masks import decode_segmentation, mask_box
 
 DECODERS = ("auto", "pycocotools", "sim-eval")
 

@@ -43,7 +43,7 @@ byte-identical files, whatever the number of workers)::
                         first column and row of the set, w, h its width and height in pixels)
                         The union of an image's segmentations is its gt_file exactly (the
                         export checks itself; `sim-eval dataset check DIR` re-checks with
-                        pycocotools). Decoding without pycocotools: sim_eval.coco_masks.
+                        pycocotools). Decoding without pycocotools: envs.coco_masks.
         polygon [[x, y], ...]  sim-eval's outline of the largest visible part, through the
                                centres of its boundary pixels, simplified to 1 px (a shape
                                summary, not the pixel set), clockwise from the top-left vertex
@@ -715,3 +715,13 @@ def _cpu_seconds() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def format_export_summary(summary: dict) -> str:
+    """An export's summary in one line (what `sim-eval dataset` prints)."""
+    types = ", ".join(f"{k}: {v}" for k, v in summary["types"].items())
+    check = summary.get("check") or {}
+    checked = (f"; COCO annotations checked against the gt PNGs ({check['ms_per_sample']:.1f} ms/sample)"
+               if check else "")
+    return (f"wrote {summary['n']} {summary['split']} samples ({types}) to {summary['out']} "
+            f"in {summary['seconds']:.1f} s ({summary['samples_per_s']} samples/s){checked}")

@@ -79,7 +79,7 @@ def parse_suite(text: str, draws: str | None = None) -> SuiteRef:
 def load_suite(ref: SuiteRef, episodes: int | None = None) -> list:
     """The episodes of `ref`; with several draws, the first `episodes` of each draw, draw after draw.
     Draw 0 is read from the shipped file (the same episodes as build_suite(name, 0))."""
-    from sim_eval.run import load_episodes
+    from sim_eval.episodes import load_episodes
     if ref.is_file or ref.draws == (DEV_DRAW,):
         return load_episodes(suite_path(ref.name), episodes)
     specs = []

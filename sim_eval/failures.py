@@ -17,9 +17,12 @@ DEFAULT_MAX_ERROR_RATE = 0.5       # share of policy calls; more failed -> the C
 ERROR_RATE_EXIT = 3
 
 
+class PolicyTimeout(Exception):
+    """A policy call that took longer than the loop's policy_timeout_s."""
+
+
 def classify_exception(exc: BaseException) -> str:
     """The reason class of an exception a policy call raised."""
-    from sim_eval.closed_loop import PolicyTimeout
     reason = getattr(exc, "reason", None)          # adapters that classify their own failures (remote)
     if isinstance(reason, str) and reason in ERROR_CLASSES:
         return reason

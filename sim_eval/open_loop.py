@@ -17,16 +17,15 @@ import numpy as np
 
 from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation, Policy
-from sim_eval.failures import classify_exception, error_summary, format_errors, meta_error
-from sim_eval.metrics import summarize
+from sim_eval.failures import classify_exception, format_errors, meta_error
 from sim_eval.metrics.intervals import fmt_ci
-from sim_eval.metrics.summary_intervals import merge_intervals, open_intervals
 from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
 from sim_eval.runlog import RowWriter, write_json
 from sim_eval.scoring import failed_row, score
 from sim_eval.stress.apply import Stressor, check_open_loop
 from sim_eval.stress.conditions import parse_stress
 from sim_eval.stress.shuffle import with_others
+from sim_eval.summaries import summarize_rows
 
 SUMMARY_KEYS = ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", "T-acc", "confusion",
                 "by_type", "ms_per_sample")
@@ -113,23 +112,6 @@ def evaluate_sample(policy: Policy, sample: EvalSample, stress: tuple = (), othe
     return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": said,
             "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error, "error_class": error_class,
             "pred_polygons": polys, "stress": list(stress), **heard, **extra, **fields}
-
-
-def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
-    """summary.json content, computed from rows only."""
-    summary = merge_intervals(summarize(rows), open_intervals(rows))   # *_ci: 95% intervals
-    counts: dict[str, int] = {}
-    for r in rows:
-        counts[r.get("status", "ok")] = counts.get(r.get("status", "ok"), 0) + 1
-    summary["status_counts"] = counts
-    summary["errors"] = error_summary(rows, closed_loop=False)
-    if policy is not None:
-        summary["policy"] = policy.name
-        summary["reads_ground_truth"] = bool(policy.requirements.ground_truth)
-    elif rows:
-        summary["policy"] = rows[0].get("policy")
-        summary["reads_ground_truth"] = bool(rows[0].get("reads_ground_truth"))
-    return summary
 
 
 def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path, resume: bool = False,

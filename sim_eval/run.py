@@ -3,129 +3,18 @@
 The summary (docs/closed-loop.md) is computed from the rows only."""
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
-from envs.scenario_file import load_scenario_file
-from envs.spec import GenerateSpec, ScenarioSpec
+from envs.spec import ScenarioSpec
 from policies.base import Policy
-from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
-from sim_eval.failures import error_summary, format_errors
-from sim_eval.draws import draw_breakdown
-from sim_eval.metrics import summarize
-from sim_eval.metrics.intervals import fmt_ci, wilson_pct
-from sim_eval.metrics.summary_intervals import closed_group_intervals, frame_intervals
-from sim_eval.metrics.paired import paired_summary
-from sim_eval.metrics.temporal import summarize_temporal
+from sim_eval.closed_loop import LoopConfig, run_episode
+from sim_eval.episodes import expand_generate, load_episodes  # noqa: F401 (sim_eval.run's names before the move)
+from sim_eval.failures import format_errors
+from sim_eval.metrics.intervals import fmt_ci
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
 from sim_eval.runlog import RowWriter, write_json
-
-REACH_BINS = (("15-30", 0.0, 30.0), ("30-45", 30.0, 45.0), ("45+", 45.0, float("inf")))
-
-
-def expand_generate(block: GenerateSpec, index: int, limit: int | None = None) -> list[ScenarioSpec]:
-    """Scenarios of a `generate:` block, deterministic in its seed; only the
-    first `limit` are drawn (the same as the first `limit` of all of them)."""
-    from sim_eval.suites import _draw, no_target_episode, target_episode
-    rng_types = np.random.default_rng([block.seed, 99])
-    types = list(block.mix)
-    p = np.array([block.mix[t] for t in types], dtype=float)
-    out = []
-    for i in range(block.count if limit is None else min(limit, block.count)):
-        typ = types[int(rng_types.choice(len(types), p=p / p.sum()))]
-        rng = np.random.default_rng([block.seed, index, i])
-        sid = f"gen{index}-{i:04d}"
-        seed = int(block.seed * 100_000 + i)
-        if typ == "no-target":
-            kind = ("absent_color", "absent_category", "wrong_side")[i % 3]
-            spec = _draw(lambda: no_target_episode(block.family, rng, kind, sid, seed), rng)
-        else:
-            spec = _draw(lambda: target_episode(block.family, rng, typ == "multi-target", sid, seed), rng)
-        out.append(replace(spec, camera=block.camera, traffic=block.traffic, max_steps=block.max_steps))
-    return out
-
-
-def load_episodes(path: str | Path, episodes: int | None = None) -> list[ScenarioSpec]:
-    """Every episode of a suite file (scripted, then generated); rejected whole if invalid."""
-    sf = load_scenario_file(str(path))
-    specs = list(sf.scenarios)[:episodes]
-    for i, block in enumerate(sf.generate):
-        if episodes is not None and len(specs) >= episodes:
-            break
-        specs += expand_generate(block, i, None if episodes is None else episodes - len(specs))
-    return specs
-
-
-def _rate(num: int, den: int) -> float | None:
-    return None if den == 0 else 100.0 * num / den
-
-
-def _mean(values) -> float | None:
-    values = [v for v in values if v is not None]
-    return None if not values else float(np.mean(values))
-
-
-def _group(rows: list[dict]) -> dict:
-    target = [r for r in rows if r.get("type") != "no-target"]
-    none = [r for r in rows if r.get("type") == "no-target"]
-    oc = lambda rs, o: sum(1 for r in rs if r.get("outcome") == o)  # noqa: E731
-    return {**closed_group_intervals(rows),
-        "n": len(rows),
-        "goal_reach_rate": _rate(oc(target, "success"), len(target)),
-        "decline_rate": _rate(oc(none, "declined"), len(none)),
-        "collision_rate": _rate(oc(rows, "collision"), len(rows)),
-        "false_stop_rate": _rate(oc(none, "false_stop"), len(none)),
-        "mean_final_distance_m": _mean([r.get("final_distance_m") for r in target if r.get("status") == "ok"]),
-        "mean_time_to_goal_s": _mean([r.get("time_to_goal_s") for r in target if r.get("outcome") == "success"]),
-    }
-
-
-def summarize_episodes(rows: list[dict]) -> dict:
-    """summary.json of a closed-loop run, from its rows only."""
-    s = _group(rows)
-    s["outcomes"] = {o: sum(1 for r in rows if r.get("outcome") == o) for o in OUTCOMES}
-    s["status_counts"] = {}
-    for r in rows:
-        s["status_counts"][r.get("status", "ok")] = s["status_counts"].get(r.get("status", "ok"), 0) + 1
-    s["errors"] = error_summary(rows, closed_loop=True)
-    frames = [{"gt_exists": f["gt_type"] != "no-target", "pred_exists": f["pred_exists"], "iou": f["iou"],
-               "intersection": f["intersection"], "union": f["union"], "type": f["gt_type"],
-               "distance_m": f.get("distance_m"), "ms": f.get("ms"), "invalid": f.get("invalid", 0)}
-              for r in rows for f in r.get("frames", [])]
-    fs = summarize(frames) if frames else {}
-    s["frame_msIoU"] = fs.get("msIoU")
-    s["frame_accuracy"] = fs.get("accuracy")
-    s["frame_count"] = len(frames)
-    s.update(frame_intervals(rows))
-    s["policy_ms_per_frame"] = fs.get("ms_per_sample")
-    wall = sum(r.get("wall_s", 0.0) for r in rows)
-    s["episodes_per_min"] = None if wall <= 0 else 60.0 * len(rows) / wall
-    tot = {k: sum(r.get(k, 0.0) for r in rows) for k in ("sim_ms", "render_ms", "policy_ms", "control_ms")}
-    all_ms = sum(tot.values())
-    s["time_split"] = {k.replace("_ms", ""): (None if all_ms == 0 else round(100.0 * v / all_ms, 2))
-                       for k, v in tot.items()}
-    s["by_family"] = {fam: _group([r for r in rows if r.get("family") == fam])
-                      for fam in sorted({r.get("family") for r in rows})}
-    s["by_type"] = {t: _group([r for r in rows if r.get("type") == t])
-                    for t in ("no-target", "single-target", "multi-target")}
-    s["goal_reach_by_distance"] = {}
-    for name, lo, hi in REACH_BINS:
-        sel = [r for r in rows if r.get("type") != "no-target" and r.get("target_distance_m") is not None
-               and lo <= r["target_distance_m"] < hi]
-        k = sum(1 for r in sel if r.get("outcome") == "success")
-        s["goal_reach_by_distance"][name] = {"n": len(sel), "goal_reach_rate": _rate(k, len(sel)),
-                                             "goal_reach_rate_ci": wilson_pct(k, len(sel))}
-    s.update(draw_breakdown(rows, _group))     # several draws: by_draw and mean_over_draws
-    s["temporal"] = summarize_temporal(rows)
-    if any(r.get("pair") for r in rows):
-        s["paired"] = paired_summary(rows)
-    if rows:
-        s["policy"] = rows[0].get("policy")
-        s["reads_ground_truth"] = bool(rows[0].get("reads_ground_truth"))
-    return s
-
+from sim_eval.summaries import REACH_BINS, summarize_episodes  # noqa: F401 (also sim_eval.run's names)
 
 def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, resume: bool = False,
               cfg: LoopConfig = LoopConfig(), quiet: bool = False, suite: str | Path | None = None) -> dict:

@@ -25,9 +25,10 @@ from pathlib import Path
 
 from envs.safeload import LimitError, safe_json
 from sim_eval.errors import UserError
-from sim_eval.report.runs import (CLOSED, OPEN, RESULTS_FILE, STATUSES, _check_closed, _check_open, read_run_info,
-                                  write_run_info)
+from sim_eval.rows import (CLOSED, OPEN, RESULTS_FILE, STATUSES, _check_closed, _check_open, read_run_info,
+                           write_run_info)
 from sim_eval.runlog import truncate_partial_last_line
+from sim_eval.summaries import summarize_episodes, summarize_rows
 
 ROW_SCHEMA_VERSION = 2
 REJECTED_FILE = "results.rejected.jsonl"
@@ -258,10 +259,8 @@ def check_row(row, kind: str, run_hash: str | None) -> str | None:
         return f"written by another run (run {row.get('run')!r}, this run {run_hash})"
     try:
         if kind == CLOSED:
-            from sim_eval.run import summarize_episodes
             summarize_episodes([row])
         else:
-            from sim_eval.open_loop import summarize_rows
             summarize_rows([row])
     except Exception as exc:  # noqa: BLE001 - a row the summary cannot read is not a row
         return f"cannot be summarized ({type(exc).__name__}: {exc})"

@@ -245,3 +245,12 @@ def config_to_dict(cfg: Any) -> dict:
 
 def replace_model(cfg: GennavConfig, **changes) -> GennavConfig:
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **changes))
+
+
+def config_with_overrides(base: str, path: str | Path | None = None, overrides: dict | None = None) -> GennavConfig:
+    """The preset `base`, the config file at `path` on top (if any), then `overrides`
+    (a nested mapping, e.g. {"train": {"epochs": 3}}) on top of both."""
+    over = dict(overrides or {})
+    if path:
+        return config_from_dict(_merge(config_to_dict(load_config(path, base=base)), over))
+    return config_from_dict(over, base=base)

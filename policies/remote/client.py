@@ -22,7 +22,7 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import connect
 
 from policies.base import Observation, Policy, Prediction, Requirements
-from policies.registry import PolicyError
+from policies.errors import PolicyError
 from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation, pack,
                                       parse_metadata, unpack)
 

@@ -24,7 +24,7 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed
 
 from policies.base import Policy
-from policies.registry import PolicyError
+from policies.errors import PolicyError
 from policies.remote.protocol import (ProtocolError, decode_observation, encode_prediction, metadata, pack,
                                       unpack)
 

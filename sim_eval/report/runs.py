@@ -17,47 +17,19 @@ reason, and the report is built from the rest.
 from __future__ import annotations
 
 import json
-import math
-import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
 from envs.errors import InputError
 from envs.safeload import LimitError, safe_json, safe_yaml
-
-SCENARIOS_FILE = "scenarios.yaml"
-RUN_INFO_FILE = "run.json"
-RESULTS_FILE = "results.jsonl"
-CLOSED, OPEN = "closed-loop", "open-loop"
-STATUSES = ("ok", "policy_error", "sim_error")   # row status classes (docs/runs.md)
-TYPES = ("no-target", "single-target", "multi-target")
-EXISTENCE = ("TP", "TN", "FP", "FN")
-
-
-def row_polygons(polygons) -> list[list[list[float]]]:
-    """Predicted polygons as a row stores them: (M, 2) lists rounded to 0.1 px;
-    anything that is not a finite (M, 2) array of numbers is left out (it is
-    scored as invalid elsewhere and cannot be drawn)."""
-    out = []
-    for p in polygons or []:
-        try:
-            a = np.asarray(p, dtype=np.float64)
-        except (TypeError, ValueError):
-            continue
-        if a.ndim == 2 and a.shape[1] == 2 and len(a) and np.isfinite(a).all():
-            out.append(np.round(a, 1).tolist())
-    return out
+from sim_eval.episodes import load_episodes
+from sim_eval.rows import (CLOSED, EXISTENCE, OPEN, RESULTS_FILE, RUN_INFO_FILE, SCENARIOS_FILE,  # noqa: F401
+                           STATUSES, TYPES, _atomic_write, _check_closed, _check_open, _num, read_run_info,
+                           row_polygons, write_run_info)
+from sim_eval.summaries import summarize_episodes, summarize_rows
 
 
 # --------------------------------------------------------------- writing
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
 
 def _plain(obj):
     from envs.config import to_dict
@@ -95,29 +67,6 @@ def save_scenarios(out_dir, specs, cfg=None) -> Path:
     header = "# The episodes of this run as they ran (written by sim-eval; used to re-render frames for reports).\n"
     _atomic_write(path, header + yaml.safe_dump({"scenarios": old + new}, sort_keys=False, width=120))
     return path
-
-
-def write_run_info(out_dir, info: dict) -> Path:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / RUN_INFO_FILE
-    old = read_run_info(out)[0]
-    old.update(info)
-    _atomic_write(path, json.dumps(old, indent=2, sort_keys=True, default=str) + "\n")
-    return path
-
-
-def read_run_info(run_dir) -> tuple[dict, str | None]:
-    path = Path(run_dir) / RUN_INFO_FILE
-    if not path.exists():
-        return {}, None
-    try:
-        info = safe_json(path.read_text())
-    except (json.JSONDecodeError, OSError, UnicodeDecodeError, LimitError) as exc:
-        return {}, f"{RUN_INFO_FILE}: unreadable ({exc}); ignored"
-    if not isinstance(info, dict):
-        return {}, f"{RUN_INFO_FILE}: not a JSON object; ignored"
-    return info, None
 
 
 def load_scenarios(run_dir) -> tuple[dict, list[str]]:
@@ -175,57 +124,6 @@ class RunData:
         return self._by_id.get(rid)
 
 
-def _num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _check_closed(row: dict) -> str | None:
-    if row.get("status", "ok") not in STATUSES:
-        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
-    from sim_eval.closed_loop import OUTCOMES
-    if row.get("status", "ok") == "ok" and row.get("outcome") not in OUTCOMES:
-        return f"outcome {row.get('outcome')!r} is not one of {', '.join(OUTCOMES)}"
-    if row.get("type") not in TYPES:
-        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
-    for key in ("frames", "trajectory", "goal_trace", "regions"):
-        if key in row and not isinstance(row[key], list):
-            return f"'{key}' is not a list"
-    for j, f in enumerate(row.get("frames", [])):
-        if not isinstance(f, dict):
-            return f"frames[{j}] is not an object"
-        for k in ("step", "iou", "intersection", "union"):
-            if not _num(f.get(k)):
-                return f"frames[{j}].{k} is missing or not a number"
-        if f.get("gt_type") not in TYPES:
-            return f"frames[{j}].gt_type {f.get('gt_type')!r} is not one of {', '.join(TYPES)}"
-        if not isinstance(f.get("pred_exists"), bool):
-            return f"frames[{j}].pred_exists is missing or not true/false"
-    for j, p in enumerate(row.get("trajectory", [])):
-        if not (isinstance(p, list) and len(p) >= 3 and all(_num(v) for v in p[:3])):
-            return f"trajectory[{j}] is not [x, y, heading, speed]"
-    for j, g in enumerate(row.get("goal_trace", [])):
-        if not (isinstance(g, list) and len(g) == 3 and all(_num(v) for v in g)):
-            return f"goal_trace[{j}] is not [step, x, y]"
-    for key in ("final_distance_m", "time_to_goal_s", "wall_s", "target_distance_m"):
-        if row.get(key) is not None and not _num(row[key]):
-            return f"'{key}' is not a number"
-    return None
-
-
-def _check_open(row: dict) -> str | None:
-    if row.get("status", "ok") not in STATUSES:
-        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
-    if row.get("type") not in TYPES:
-        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
-    if row.get("outcome") not in EXISTENCE:
-        return f"outcome {row.get('outcome')!r} is not one of {', '.join(EXISTENCE)}"
-    if not _num(row.get("iou")):
-        return "'iou' is missing or not a number"
-    if "pred_polygons" in row and not isinstance(row["pred_polygons"], list):
-        return "'pred_polygons' is not a list"
-    return None
-
-
 def _guess_kind(rows: list[dict]) -> str:
     closed = sum(1 for r in rows if "trajectory" in r or "frames" in r)
     return CLOSED if closed * 2 >= max(1, len(rows)) and closed else OPEN
@@ -233,16 +131,13 @@ def _guess_kind(rows: list[dict]) -> str:
 
 def _summarize(kind: str, rows: list[dict]) -> dict:
     if kind == CLOSED:
-        from sim_eval.run import summarize_episodes
         return summarize_episodes(rows)
-    from sim_eval.open_loop import summarize_rows
     return summarize_rows(rows)
 
 
 def _suite_fallback(info: dict, notes: list[str]) -> dict:
     """No scenarios.yaml: take the episodes from the suite file run.json names (as it is now)."""
     try:
-        from sim_eval.run import load_episodes
         specs = load_episodes(info["suite"])
     except Exception as exc:  # noqa: BLE001 - only pictures depend on it
         notes.append(f"no {SCENARIOS_FILE}, and the suite {info['suite']} cannot be loaded "
@@ -329,3 +224,26 @@ def load_run(run_dir) -> RunData:
     summary = _summarize(kind, rows) if rows else {}
     name = info.get("name") or path.resolve().name
     return RunData(path, str(name), kind, rows, skipped, notes, missing, info, scenarios, summary)
+
+
+def write_closed_run_info(out_dir, suite: str, policy: str, checkpoint: str | None, episodes: int | None,
+                          ground_every: int) -> Path:
+    """run.json of a `sim-eval run`: the suite's file and draws (`core@7`), so its episodes can be rebuilt."""
+    from sim_eval.draws import split_label
+    from sim_eval.suites import suite_path
+    name, draws = split_label(suite)      # `core@7`: the builder's file and the draws
+    return write_run_info(out_dir, {"kind": CLOSED, "policy": policy, "checkpoint": checkpoint,
+                                    "suite": str(suite_path(name)), "draws": list(draws) or None,
+                                    "episodes": episodes, "ground_every": ground_every, "command": "run"})
+
+
+def write_open_run_info(out_dir, policy: str, checkpoint: str | None, data: str | None = None,
+                        split: str | None = None, n: int | None = None, seed: int = 0,
+                        resolution: str | None = None) -> Path:
+    """run.json of a `sim-eval eval`: where the samples came from, so images can be regenerated."""
+    source = ({"data": str(Path(data).resolve())} if data else
+              {"split": split, "n": n, "seed": seed, "resolution": resolution})
+    info = {"kind": OPEN, "policy": policy, "checkpoint": checkpoint, "source": source, "command": "eval"}
+    if split and n:
+        info["expected_rows"] = int(n)
+    return write_run_info(out_dir, info)

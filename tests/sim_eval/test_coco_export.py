@@ -14,7 +14,7 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from envs import samples as S
-from sim_eval import coco_masks as M
+from envs import coco_masks as M
 from sim_eval import dataset as D
 from sim_eval.cli import main
 

@@ -297,7 +297,7 @@ def test_the_progress_bar_counts_finished_episodes(smoke, tmp_path, monkeypatch)
 def test_gennav_eval_default_checkpoints_resolve_from_the_package():
     from pathlib import Path
 
-    from sim_eval.cli_train import ABLATIONS
+    from sim_eval.gennav import ABLATIONS
     assert all(Path(p).is_absolute() and Path(p).exists() for p in ABLATIONS.values())
 
 

@@ -1,26 +1,16 @@
-"""CLI commands for bringing your own model: `policies`, `check-policy`,
-`serve`, and `bench remote`. Each parses its arguments and calls a library
-function (policies.registry, sim_eval.policy_check, policies.remote.server,
-sim_eval.bench_remote)."""
+"""CLI commands for bringing your own model: `policies`, `check-policy` and
+`serve` (`bench remote` is in sim_eval.cli.bench). Each parses its arguments
+and calls a library function (policies.registry, sim_eval.policy_check,
+policies.remote.server)."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
-
-
-def _policy_args(p: argparse.ArgumentParser, positional: bool = False) -> None:
-    if positional:
-        p.add_argument("policy", metavar="POLICY", help="registry name or package.module:factory")
-    else:
-        p.add_argument("--policy", required=True, help="registry name or package.module:factory")
-    p.add_argument("--checkpoint", default=None)
-    p.add_argument("--policy-opt", action="append", metavar="KEY=VALUE", help="policy option (repeatable)")
+from sim_eval.cli.common import _key_values, _positive, add_policy_args
 
 
 def _options(args) -> dict:
-    from sim_eval.cli import _key_values
     return _key_values(args.policy_opt, "--policy-opt")
 
 
@@ -71,34 +61,21 @@ def _cmd_serve(args) -> int:
     return 0
 
 
-def _cmd_bench_remote(args) -> int:
-    from sim_eval.bench_remote import bench_remote
-    result = bench_remote(calls=args.calls, suite=args.suite, episodes=args.episodes,
-                          loop_policy=args.policy or "gennav", checkpoint=args.checkpoint)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:40s} {v}")
-    return 0
-
-
-def register(sub, bench_parser: argparse.ArgumentParser) -> None:
-    from sim_eval.cli import _positive
+def register(sub) -> None:
     p = sub.add_parser("policies", help="list every policy: built-in, plug-in (entry point) or registered")
     p.add_argument("--json", action="store_true")
     p.add_argument("--verbose", "-v", action="store_true", help="also list each policy's declared options")
     p.set_defaults(fn=_cmd_policies)
 
     c = sub.add_parser("check-policy", help="check that a policy keeps the contract (exit 0 clean, 2 otherwise)")
-    _policy_args(c, positional=True)
+    add_policy_args(c, positional=True)
     c.add_argument("--seed", type=int, default=0, help="which benchmark frames to feed")
     c.add_argument("--max-ms", type=float, default=30_000.0, help="slowest median call allowed (ms)")
     c.add_argument("--json", action="store_true")
     c.set_defaults(fn=_cmd_check_policy)
 
     s = sub.add_parser("serve", help="serve a policy over WebSocket (remote policy protocol 1)")
-    _policy_args(s)
+    add_policy_args(s)
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8765, help="0: any free port (printed)")
     s.add_argument("--max-batch", type=_positive("--max-batch"), default=8,
@@ -107,19 +84,6 @@ def register(sub, bench_parser: argparse.ArgumentParser) -> None:
                    help="how long a call waits for others to batch with (only while several clients are connected)")
     s.add_argument("--max-frame-mb", type=float, default=64.0, help="largest message accepted")
     s.set_defaults(fn=_cmd_serve)
-
-    for a in bench_parser._actions:
-        if a.dest == "what" and a.choices is not None and "remote" not in a.choices:
-            a.choices = list(a.choices) + ["remote"]
-    bench_parser.add_argument("--calls", type=_positive("--calls"), default=60,
-                              help="remote: calls timed per configuration")
-    prev = bench_parser.get_default("fn")
-
-    def fn(args):
-        if args.what == "remote":
-            return _cmd_bench_remote(args)
-        return prev(args)
-    bench_parser.set_defaults(fn=fn)
 
 
 if __name__ == "__main__":  # pragma: no cover

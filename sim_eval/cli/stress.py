@@ -5,11 +5,11 @@
 from __future__ import annotations
 
 import json
-import sys
+
+from sim_eval.cli.common import _controller_config, _policy, _positive, _seed, log_to_stderr
 
 
 def _cmd_stress(args) -> int:
-    from sim_eval.cli import _controller_config, _policy
     from sim_eval.closed_loop import LoopConfig
     from sim_eval.stress.conditions import parse_condition_list
     from sim_eval.stress.robustness import format_markdown, run_stress
@@ -17,7 +17,7 @@ def _cmd_stress(args) -> int:
     policy = _policy(args)
     getattr(policy, "health_check", lambda: None)()
     cfg = LoopConfig(ground_every=args.ground_every, controller=_controller_config(args))
-    log = (lambda m: None) if (args.quiet or args.json) else (lambda m: print(m, file=sys.stderr))
+    log = log_to_stderr(args)
     table = run_stress(policy, args.out, conds, suite=args.suite, episodes=args.episodes or args.n, cfg=cfg,
                        split=args.split, n=args.n, seed=args.seed, resolution=args.resolution,
                        resume=args.resume, quiet=args.quiet, log=log)
@@ -29,8 +29,7 @@ def _cmd_stress(args) -> int:
     return 0
 
 
-def add_stress_parser(sub) -> None:
-    from sim_eval.cli import _positive, _seed
+def register(sub) -> None:
     s = sub.add_parser("stress", help="robustness table: clean + each stress condition (docs/stress.md)")
     s.add_argument("--policy", required=True)
     s.add_argument("--checkpoint", default=None)
