@@ -8,7 +8,7 @@ import os
 import sys
 
 from sim_eval.cli import bench, compare, correlate, dataset, policies, report, runs, scenarios, stress, train
-from sim_eval.cli.common import USER_ERRORS, _Parser
+from sim_eval.cli.common import USER_ERRORS, Parser
 
 # the order of `sim-eval --help`
 COMMANDS = (scenarios, runs, bench, train, dataset, policies, report, compare, correlate, stress)
@@ -35,8 +35,8 @@ def _quiet_libraries() -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="sim-eval", description="Simulation-in-the-loop evaluation of language-grounded driving.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = Parser(prog="sim-eval", description="Simulation-in-the-loop evaluation of language-grounded driving.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     for module in COMMANDS:
         module.register(sub)
     return p

@@ -10,7 +10,7 @@ sim_eval.dataset, policies.gennav.policy and sim_eval.bench_remote.
 """
 from __future__ import annotations
 
-from sim_eval.cli.common import UserError, _int, _Parser, _positive, _workers_list, print_result
+from sim_eval.cli.common import Parser, UserError, int_at_least, positive_int, print_result, workers_list
 
 
 def _cmd_render(args) -> int:
@@ -25,7 +25,7 @@ def _cmd_loop(args) -> int:
     from sim_eval import bench
     if args.workers:   # --workers 1,2: scaling on local and/or Ray
         result = bench.bench_loop_scaling(args.policy, args.suite, args.episodes, args.checkpoint,
-                                          workers=_workers_list(args.workers), backend=args.backend or "both",
+                                          workers=workers_list(args.workers), backend=args.backend or "both",
                                           address=args.ray_address)
     else:
         result = bench.bench_loop(args.policy, args.suite, args.episodes, args.checkpoint)
@@ -60,7 +60,7 @@ def _cmd_remote(args) -> int:
 def register(sub) -> None:
     b = sub.add_parser("bench", help="speed benchmarks")
     what = b.add_subparsers(dest="what", required=True, metavar="render|loop|model|dataset|remote",
-                            parser_class=_Parser)
+                            parser_class=Parser)
 
     r = what.add_parser("render", help="renderer frames/s, highway-env's top-down view, sensor corruptions")
     r.add_argument("--frames", type=int, default=200, help="frames to time")
@@ -71,7 +71,7 @@ def register(sub) -> None:
     lp.add_argument("--policy", default="gennav")
     lp.add_argument("--checkpoint", default=None)
     lp.add_argument("--suite", default="smoke", help="suite name or file")
-    lp.add_argument("--episodes", type=_positive("--episodes"), default=None, help="first N episodes")
+    lp.add_argument("--episodes", type=positive_int("--episodes"), default=None, help="first N episodes")
     lp.add_argument("--workers", default=None, metavar="N[,N...]",
                     help="worker counts to compare (e.g. 1,2) on --backend")
     lp.add_argument("--backend", choices=["local", "ray", "both"], default=None, help="with --workers: default both")
@@ -88,16 +88,16 @@ def register(sub) -> None:
     m.set_defaults(fn=_cmd_model)
 
     d = what.add_parser("dataset", help="samples/s of a full dataset export")
-    d.add_argument("--n", type=_int("--n", 1), default=400, help="samples (default 400)")
-    d.add_argument("--workers", type=_int("--workers", 1), default=1, help="processes")
+    d.add_argument("--n", type=int_at_least("--n", 1), default=400, help="samples (default 400)")
+    d.add_argument("--workers", type=int_at_least("--workers", 1), default=1, help="processes")
     d.add_argument("--resolution", default="640x360", help="WxH")
     d.add_argument("--json", action="store_true")
     d.set_defaults(fn=_cmd_dataset)
 
     rm = what.add_parser("remote", help="remote policy protocol: call latency and closed-loop throughput")
-    rm.add_argument("--calls", type=_positive("--calls"), default=60, help="calls timed per configuration")
+    rm.add_argument("--calls", type=positive_int("--calls"), default=60, help="calls timed per configuration")
     rm.add_argument("--suite", default="smoke", help="suite name or file")
-    rm.add_argument("--episodes", type=_positive("--episodes"), default=None, help="first N episodes")
+    rm.add_argument("--episodes", type=positive_int("--episodes"), default=None, help="first N episodes")
     rm.add_argument("--policy", default="gennav", help="the policy served and driven")
     rm.add_argument("--checkpoint", default=None)
     rm.add_argument("--json", action="store_true")

@@ -1,6 +1,6 @@
 """What the command modules share: the parser class, the user errors (one
 line, exit 2), argument validators, `KEY=VALUE` options, the policy, backend,
-stress and output options, and the run epilogue (`_finish`)."""
+stress and output options, and the run epilogue (`finish`)."""
 from __future__ import annotations
 
 import argparse
@@ -11,20 +11,18 @@ import sys
 from envs.errors import InputError
 from sim_eval.errors import UserError
 
-__all__ = ["USER_ERRORS", "UserError"]
-
 # the user's errors: bad input (files, flags, options: InputError and its kinds) and paths that cannot be used
 USER_ERRORS = (InputError, FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError,
                NotADirectoryError)
 
 
-class _Parser(argparse.ArgumentParser):
+class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 # -- argument validators (checked by argparse before any work) -----------------
-def _positive(name):
+def positive_int(name):
     def conv(text):
         try:
             v = int(text)
@@ -36,7 +34,7 @@ def _positive(name):
     return conv
 
 
-def _int(name: str, minimum: int | None = None):
+def int_at_least(name: str, minimum: int | None = None):
     def conv(text):
         try:
             v = int(text)
@@ -49,7 +47,7 @@ def _int(name: str, minimum: int | None = None):
     return conv
 
 
-def _number(name, lo: float, hi: float, lo_open: bool = False):
+def number_in(name, lo: float, hi: float, lo_open: bool = False):
     """A finite number in [lo, hi] (or (lo, hi]), checked by argparse before any work."""
     def conv(text):
         try:
@@ -63,11 +61,11 @@ def _number(name, lo: float, hi: float, lo_open: bool = False):
     return conv
 
 
-def _rate(name):
-    return _number(name, 0.0, 1.0)
+def share(name):
+    return number_in(name, 0.0, 1.0)
 
 
-def _seed(text):
+def seed_int(text):
     try:
         v = int(text)
     except ValueError:
@@ -77,7 +75,7 @@ def _seed(text):
     return v
 
 
-def _workers_list(text) -> list[int]:
+def workers_list(text) -> list[int]:
     if isinstance(text, int):
         return [text]
     out = []
@@ -93,7 +91,7 @@ def _workers_list(text) -> list[int]:
 
 
 # -- KEY=VALUE options -----------------------------------------------------------
-def _parse_value(v: str):
+def parse_value(v: str):
     for conv in (int, float):
         try:
             return conv(v)
@@ -102,7 +100,7 @@ def _parse_value(v: str):
     return {"true": True, "false": False}.get(v.lower(), v)
 
 
-def _key_values(items, flag: str) -> dict:
+def key_values(items, flag: str) -> dict:
     """Repeated `FLAG KEY=VALUE` arguments as a dict (values parsed as int, float, bool or text)."""
     opts = {}
     # `KEY=VALUE,KEY=VALUE` in one flag too (when every comma-separated piece is a KEY=VALUE)
@@ -111,7 +109,7 @@ def _key_values(items, flag: str) -> dict:
         if "=" not in kv:
             raise UserError(f"{flag} {kv!r}: expected KEY=VALUE")
         k, v = kv.split("=", 1)
-        opts[k] = _parse_value(v)
+        opts[k] = parse_value(v)
     return opts
 
 
@@ -129,30 +127,30 @@ def add_policy_args(parser, positional: bool = False, mllm_format: bool = False)
                             help="mllm policy: the paper's prompt")
 
 
-def _policy_options(args) -> dict:
-    opts = _key_values(getattr(args, "policy_opt", None), "--policy-opt")
+def policy_options(args) -> dict:
+    opts = key_values(getattr(args, "policy_opt", None), "--policy-opt")
     if getattr(args, "mllm_format", None):   # --mllm-format is the mllm policy's `format` option
         opts["format"] = args.mllm_format
     return opts
 
 
-def _policy(args):
+def build_policy(args):
     from policies.registry import make_policy
-    return make_policy(args.policy, checkpoint=args.checkpoint, **_policy_options(args))
+    return make_policy(args.policy, checkpoint=args.checkpoint, **policy_options(args))
 
 
-def _policy_spec(args):
+def policy_spec(args):
     """The policy by name and options, for workers to build (sim_eval.backends)."""
     from sim_eval.backends import PolicySpec
-    return PolicySpec.of(args.policy, args.checkpoint, _policy_options(args))
+    return PolicySpec.of(args.policy, args.checkpoint, policy_options(args))
 
 
-def _controller_config(args):
+def controller_config(args):
     """`--controller KEY=VALUE` options as a ControllerConfig (unknown keys and bad values: UserError)."""
     from envs.config import ConfigError, from_dict
     from policies.controller import ControllerConfig
     try:
-        return from_dict(ControllerConfig, _key_values(getattr(args, "controller", None), "--controller"),
+        return from_dict(ControllerConfig, key_values(getattr(args, "controller", None), "--controller"),
                          "--controller")
     except ConfigError as exc:
         raise UserError(str(exc)) from None
@@ -162,17 +160,17 @@ def _controller_config(args):
 def add_backend_args(parser, what: str = "episodes") -> None:
     parser.add_argument("--backend", choices=["local", "ray"], default="local",
                         help=f"where {what} run: local (in-process, or --workers processes) or ray")
-    parser.add_argument("--workers", type=_positive("--workers"), default=None,
+    parser.add_argument("--workers", type=positive_int("--workers"), default=None,
                         help="worker processes / Ray actors (local default 1 = in-process; ray: the cluster's free CPUs)")
     parser.add_argument("--ray-address", default=None, metavar="ADDR",
                         help="join this Ray cluster (HOST:PORT, ray://HOST:10001, auto); default: start a local Ray")
     parser.add_argument("--workers-unsafe", action="store_true",
                         help="allow more --workers than 4x the cores (each worker holds 150-700 MB)")
-    parser.add_argument("--max-error-rate", type=_rate("--max-error-rate"), default=0.5, metavar="R",
+    parser.add_argument("--max-error-rate", type=share("--max-error-rate"), default=0.5, metavar="R",
                         help="exit 3 when more than this share (0-1) of the policy calls failed (default 0.5)")
 
 
-def _parallel(args) -> bool:
+def wants_parallel(args) -> bool:
     """Whether --backend / --workers ask for sim_eval.backends; checks them
     (Ray installed, --ray-address reachable) in one line before any work."""
     from sim_eval.backends.parallel import check_backend
@@ -187,18 +185,13 @@ def add_stress_arg(parser) -> None:
                              "default 3); see docs/stress.md")
 
 
-def _stress(args) -> tuple:
+def stress_labels(args) -> tuple:
     """`--stress NAME[:SEVERITY]` values (repeatable, combined with +) as canonical labels."""
     from sim_eval.stress.conditions import parse_stress
     return parse_stress(getattr(args, "stress", None) or []).labels
 
 
 # -- output -----------------------------------------------------------------------
-def add_output_args(parser, json_help: str | None = None, quiet_help: str | None = None) -> None:
-    parser.add_argument("--json", action="store_true", help=json_help)
-    parser.add_argument("--quiet", action="store_true", help=quiet_help)
-
-
 def print_result(result: dict, as_json: bool, width: int = 32) -> None:
     """A benchmark's result: one JSON object, or `key value` lines."""
     if as_json:
@@ -214,7 +207,7 @@ def log_to_stderr(args):
     return (lambda m: None) if quiet else (lambda m: print(m, file=sys.stderr))
 
 
-def _finish(args, summary: dict) -> int:
+def finish(args, summary: dict) -> int:
     """Rows moved aside on resume are listed; too many failed policy calls: one line, exit 3."""
     from sim_eval.failures import ERROR_RATE_EXIT, error_rate_exceeded
     for why in summary.get("rejected_rows") or []:

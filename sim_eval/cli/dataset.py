@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 
-from sim_eval.cli.common import UserError, _int
+from sim_eval.cli.common import UserError, int_at_least
 
 
 def cmd_dataset(args) -> int:
@@ -74,14 +74,14 @@ def register(sub) -> None:
     d.add_argument("--decoder", choices=["auto", "pycocotools", "sim-eval"], default="auto",
                    help="check: who decodes the segmentations (auto: pycocotools if installed, else sim-eval's)")
     d.add_argument("--split", choices=SPLITS, default=None)
-    d.add_argument("--n", type=_int("--n", 1), default=None,
+    d.add_argument("--n", type=int_at_least("--n", 1), default=None,
                    help="samples (default: GRiN-Drive's size: train 14973, val 1413, test 758)")
-    d.add_argument("--seed", type=_int("--seed", 0), default=0)
+    d.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     d.add_argument("--out", default=None, help="output directory (must not exist or be empty)")
     d.add_argument("--resolution", default="640x360", help="WxH (default 640x360; 1600x900 like the paper)")
     d.add_argument("--mix", default=None,
                    help="type shares, e.g. no-target=0.34,single-target=0.44,multi-target=0.22 (the default)")
-    d.add_argument("--workers", type=_int("--workers", 1), default=None,
+    d.add_argument("--workers", type=int_at_least("--workers", 1), default=None,
                    help="processes (order and output unchanged; default 1, with --backend ray the cluster's CPUs)")
     d.add_argument("--overwrite", action="store_true", help="replace an existing dataset directory")
     d.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -7,11 +7,11 @@ from __future__ import annotations
 import json
 import sys
 
-from sim_eval.cli.common import _key_values, _positive, add_policy_args
+from sim_eval.cli.common import add_policy_args, key_values, positive_int
 
 
 def _options(args) -> dict:
-    return _key_values(args.policy_opt, "--policy-opt")
+    return key_values(args.policy_opt, "--policy-opt")
 
 
 def _cmd_policies(args) -> int:
@@ -78,7 +78,7 @@ def register(sub) -> None:
     add_policy_args(s)
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8765, help="0: any free port (printed)")
-    s.add_argument("--max-batch", type=_positive("--max-batch"), default=8,
+    s.add_argument("--max-batch", type=positive_int("--max-batch"), default=8,
                    help="most calls (from several clients) answered by one predict_batch")
     s.add_argument("--max-wait-ms", type=float, default=2.0,
                    help="how long a call waits for others to batch with (only while several clients are connected)")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sim_eval.cli.common import _positive, log_to_stderr
+from sim_eval.cli.common import log_to_stderr, positive_int
 
 
 def add_video_option(parser: argparse.ArgumentParser) -> None:
@@ -95,8 +95,8 @@ def register(sub) -> None:
     r.add_argument("--out", default=None, help="output .html (default RUN_DIR/report.html, or "
                                                "comparison-report.html beside several runs)")
     add_video_option(r)
-    r.add_argument("--max-videos", type=_positive("--max-videos"), default=None, help="with --video: first N episodes")
-    r.add_argument("--gallery", type=_positive("--gallery"), default=24, help="episodes/samples in the gallery")
+    r.add_argument("--max-videos", type=positive_int("--max-videos"), default=None, help="with --video: first N episodes")
+    r.add_argument("--gallery", type=positive_int("--gallery"), default=24, help="episodes/samples in the gallery")
     r.add_argument("--json", action="store_true")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(fn=_cmd_report)

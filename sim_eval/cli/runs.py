@@ -10,9 +10,9 @@ import argparse
 import json
 from pathlib import Path
 
-from sim_eval.cli.common import (UserError, _controller_config, _finish, _number, _parallel, _policy, _policy_spec,
-                                 _positive, _seed, _stress, add_backend_args, add_policy_args, add_stress_arg,
-                                 log_to_stderr)
+from sim_eval.cli.common import (UserError, add_backend_args, add_policy_args, add_stress_arg, build_policy,
+                                 controller_config, finish, log_to_stderr, number_in, policy_spec, positive_int,
+                                 seed_int, stress_labels, wants_parallel)
 from sim_eval.cli.report import add_video_option, check_video
 
 
@@ -31,16 +31,16 @@ def _cmd_eval(args) -> int:
     from sim_eval.report.runs import write_open_run_info
     if (args.data is None) == (args.split is None):
         raise UserError("give exactly one of --data DIR or --split S (with --n N --seed K)")
-    stress = _stress(args)
-    if _parallel(args):   # --workers N / --backend ray: sim_eval.backends (same rows and summary)
+    stress = stress_labels(args)
+    if wants_parallel(args):   # --workers N / --backend ray: sim_eval.backends (same rows and summary)
         from sim_eval.backends import evaluate_parallel
-        summary = evaluate_parallel(_policy_spec(args), args.out, data=args.data, split=args.split, n=args.n,
+        summary = evaluate_parallel(policy_spec(args), args.out, data=args.data, split=args.split, n=args.n,
                                     seed=args.seed, resolution=args.resolution, backend=args.backend,
                                     workers=args.workers, resume=args.resume, quiet=args.quiet or args.json,
                                     address=args.ray_address, stress=stress)
         policy = argparse.Namespace(name=summary.get("policy"))
     else:
-        policy = _policy(args)
+        policy = build_policy(args)
         getattr(policy, "health_check", lambda: None)()   # e.g. an MLLM server: fail in one line, before any sample
         samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
                                       resolution=args.resolution)
@@ -54,7 +54,7 @@ def _cmd_eval(args) -> int:
         print(format_table([(policy.name, summary)]))
         print(format_breakdown(summary))
         print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
-    rc = _finish(args, summary)
+    rc = finish(args, summary)
     write_open_run_info(args.out, args.policy, args.checkpoint, data=args.data, split=args.split, n=args.n,
                         seed=args.seed, resolution=args.resolution)
     _report(args)
@@ -67,19 +67,19 @@ def _cmd_run(args) -> int:
     from sim_eval.report.runs import write_closed_run_info
     from sim_eval.run import format_summary, run_suite
     check_video(args)                            # --video without an encoder: one line, before any work
-    parallel = _parallel(args)   # --workers N / --backend ray: checked before anything else
+    parallel = wants_parallel(args)   # --workers N / --backend ray: checked before anything else
     ref = parse_suite(args.suite, args.draws)    # core, core@7, core@test, --draws 1-5 (sim_eval.draws)
     specs = load_suite(ref, args.episodes)       # a bad suite file fails here, before any episode
     args.suite = ref.label                       # the run identity records the suite and its draws
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
-                     controller=_controller_config(args), stress=_stress(args))
+                     controller=controller_config(args), stress=stress_labels(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
         from sim_eval.backends import run_parallel
-        summary = run_parallel(specs, _policy_spec(args), args.out, backend=args.backend, workers=args.workers,
+        summary = run_parallel(specs, policy_spec(args), args.out, backend=args.backend, workers=args.workers,
                                resume=args.resume, cfg=cfg, quiet=args.quiet or args.json, address=args.ray_address,
                                suite=args.suite)
     else:
-        policy = _policy(args)
+        policy = build_policy(args)
         getattr(policy, "health_check", lambda: None)()   # fail in one line, before any episode
         summary = run_suite(specs, policy, args.out, resume=args.resume, cfg=cfg, quiet=args.quiet or args.json,
                             suite=args.suite)
@@ -88,7 +88,7 @@ def _cmd_run(args) -> int:
     else:
         print(format_summary(summary))
         print(f"rows: {args.out}/results.jsonl  summary: {args.out}/summary.json")
-    rc = _finish(args, summary)
+    rc = finish(args, summary)
     write_closed_run_info(args.out, args.suite, args.policy, args.checkpoint, args.episodes, args.ground_every)
     if args.video:
         from sim_eval.report.video import write_run_videos
@@ -104,8 +104,8 @@ def register(sub) -> None:
     add_policy_args(e, mllm_format=True)
     e.add_argument("--data", default=None, help="an exported dataset directory")
     e.add_argument("--split", default=None, help="generate in memory: train|val|test|test-paraphrase")
-    e.add_argument("--n", type=_positive("--n"), default=None)
-    e.add_argument("--seed", type=_seed, default=0)
+    e.add_argument("--n", type=positive_int("--n"), default=None)
+    e.add_argument("--seed", type=seed_int, default=0)
     e.add_argument("--resolution", default=None, help="WxH for in-memory samples (default 640x360)")
     e.add_argument("--out", required=True)
     e.add_argument("--resume", action="store_true")
@@ -122,11 +122,11 @@ def register(sub) -> None:
     rn.add_argument("--draws", default=None, metavar="D", help="run several draws pooled: 1-5, 1,4,9 or test")
     add_policy_args(rn, mllm_format=True)
     rn.add_argument("--out", required=True)
-    rn.add_argument("--episodes", type=_positive("--episodes"), default=None, help="only the first N episodes")
+    rn.add_argument("--episodes", type=positive_int("--episodes"), default=None, help="only the first N episodes")
     rn.add_argument("--resume", action="store_true", help="skip episodes already in results.jsonl")
-    rn.add_argument("--ground-every", type=_positive("--ground-every"), default=2,
+    rn.add_argument("--ground-every", type=positive_int("--ground-every"), default=2,
                     help="control steps between groundings (policy at 5 Hz)")
-    rn.add_argument("--policy-timeout", type=_number("--policy-timeout", 0.0, 3600.0, lo_open=True), default=30.0,
+    rn.add_argument("--policy-timeout", type=number_in("--policy-timeout", 0.0, 3600.0, lo_open=True), default=30.0,
                     help="seconds per policy call (> 0, at most 3600)")
     rn.add_argument("--controller", action="append", metavar="KEY=VALUE",
                     help="controller setting (repeatable), e.g. commit_evidence=7; see policies/controller.py")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 
-from sim_eval.cli.common import _controller_config, _policy, _positive, _seed, log_to_stderr
+from sim_eval.cli.common import build_policy, controller_config, log_to_stderr, positive_int, seed_int
 
 
 def _cmd_stress(args) -> int:
@@ -14,9 +14,9 @@ def _cmd_stress(args) -> int:
     from sim_eval.stress.conditions import parse_condition_list
     from sim_eval.stress.robustness import format_markdown, run_stress
     conds = parse_condition_list(args.conditions) or None      # bad names: one line, before any work
-    policy = _policy(args)
+    policy = build_policy(args)
     getattr(policy, "health_check", lambda: None)()
-    cfg = LoopConfig(ground_every=args.ground_every, controller=_controller_config(args))
+    cfg = LoopConfig(ground_every=args.ground_every, controller=controller_config(args))
     log = log_to_stderr(args)
     table = run_stress(policy, args.out, conds, suite=args.suite, episodes=args.episodes or args.n, cfg=cfg,
                        split=args.split, n=args.n, seed=args.seed, resolution=args.resolution,
@@ -36,13 +36,13 @@ def register(sub) -> None:
     s.add_argument("--policy-opt", action="append", metavar="KEY=VALUE")
     s.add_argument("--suite", default=None, help="closed loop: a suite name or file")
     s.add_argument("--split", default=None, help="open loop: generate this split in memory")
-    s.add_argument("--n", type=_positive("--n"), default=None, help="samples (open loop) / episodes (closed loop)")
-    s.add_argument("--episodes", type=_positive("--episodes"), default=None, help="closed loop: first N episodes")
-    s.add_argument("--seed", type=_seed, default=0)
+    s.add_argument("--n", type=positive_int("--n"), default=None, help="samples (open loop) / episodes (closed loop)")
+    s.add_argument("--episodes", type=positive_int("--episodes"), default=None, help="closed loop: first N episodes")
+    s.add_argument("--seed", type=seed_int, default=0)
     s.add_argument("--resolution", default=None, help="open loop: WxH (default 640x360)")
     s.add_argument("--conditions", action="append", metavar="A[:S][+B[:S]],...",
                    help="conditions to run (default: every sensor corruption at severities 1, 3, 5)")
-    s.add_argument("--ground-every", type=_positive("--ground-every"), default=2)
+    s.add_argument("--ground-every", type=positive_int("--ground-every"), default=2)
     s.add_argument("--controller", action="append", metavar="KEY=VALUE")
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue the condition runs already in --out")

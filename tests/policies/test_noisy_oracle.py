@@ -68,6 +68,6 @@ def test_options_are_declared_and_checked():
 
 
 def test_the_cli_takes_comma_separated_options():
-    from sim_eval.cli.common import _key_values
-    assert _key_values(["jitter_px=4,flip_p=0.1", "seed=3"], "--policy-opt") == \
+    from sim_eval.cli.common import key_values
+    assert key_values(["jitter_px=4,flip_p=0.1", "seed=3"], "--policy-opt") == \
         {"jitter_px": 4, "flip_p": 0.1, "seed": 3}
