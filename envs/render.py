@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from envs import raster
+from envs import raster, raster_bands
 from envs.camera import NEAR_M, Camera, CameraPose, Intrinsics
 from envs.meshes import Mesh, box_mesh, landmark_mesh
 from envs.scene import Scene
@@ -58,6 +58,22 @@ class LandmarkView:
         return dict(self.__dict__)
 
 
+@dataclass(frozen=True)
+class Needs:
+    """The buffers a caller reads from a frame. Rows of `rows` (None: all)
+    are rendered; buffers not asked for, and rows not rendered, hold stale
+    values. Region masks are always exact (their rows are always rendered)."""
+
+    rgb: bool = True
+    depth: bool = True
+    road: bool = True
+    instance: bool = True           # also the landmarks' visible pixel counts and amodal areas
+    rows: np.ndarray | None = None  # (H,) nonzero: render this row
+
+
+ALL = Needs()
+
+
 @dataclass
 class RegionView:
     index: int
@@ -65,16 +81,38 @@ class RegionView:
     landmark_id: str
     world_polygon: np.ndarray        # (4, 2)
     image_polygon: np.ndarray        # (M, 2) amodal projection, near-clipped (may be empty)
-    mask_amodal: np.ndarray          # (H, W) bool
-    mask_visible: np.ndarray         # (H, W) bool: amodal & visible road
     visible_px: int
     present: bool
     distance_m: float
+    shape: tuple[int, int] = (0, 0)  # (H, W) of the frame
+    crop_origin: tuple[int, int] = (0, 0)   # (row, col) of the crops in the frame
+    crop_amodal: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool), repr=False)
+    crop_visible: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool), repr=False)
+
+    def _full(self, crop: np.ndarray) -> np.ndarray:
+        m = np.zeros(self.shape, np.bool_)
+        y, x = self.crop_origin
+        m[y:y + crop.shape[0], x:x + crop.shape[1]] = crop
+        return m
+
+    @property
+    def mask_amodal(self) -> np.ndarray:
+        """(H, W) bool (a fresh array)."""
+        return self._full(self.crop_amodal)
+
+    @property
+    def mask_visible(self) -> np.ndarray:
+        """(H, W) bool: amodal & visible road (a fresh array)."""
+        return self._full(self.crop_visible)
 
     def visible_polygons(self) -> list[np.ndarray]:
-        """Outer contours of the visible mask as float pixel polygons."""
-        contours, _ = cv2.findContours(self.mask_visible.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                       cv2.CHAIN_APPROX_SIMPLE)
+        """Outer contours of the visible mask as float pixel polygons (traced
+        in the crop, whose edges are zero or the image's)."""
+        if self.crop_visible.size == 0:
+            return []
+        y, x = self.crop_origin
+        contours, _ = cv2.findContours(self.crop_visible.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE, offset=(x, y))
         return [c.reshape(-1, 2).astype(np.float64) + 0.5 for c in contours if len(c) >= 3]
 
 
@@ -106,7 +144,9 @@ class Frame:
         if self._gt is None:
             m = np.zeros(self.road.shape, dtype=bool)
             for r in self.present_regions:
-                m |= r.mask_visible
+                y, x = r.crop_origin
+                h, w = r.crop_visible.shape
+                m[y:y + h, x:x + w] |= r.crop_visible
             self._gt = m
         return self._gt
 
@@ -213,14 +253,15 @@ class Renderer:
         if self.reuse_buffers and self._out is not None:
             return self._out
         H, W = self.camera.height, self.camera.width
-        out = (np.empty((H, W, 3), np.uint8), np.empty((H, W), np.float32),
+        out = (np.empty((H, W, 3), np.uint8), np.zeros((H, W), np.float32),
                np.empty((H, W), np.bool_), np.empty((H, W), np.int16))
         if self.reuse_buffers:
             self._out = out
         return out
 
     def render(self, scene: Scene, ego: tuple[float, float, float], movers: list[Mover] = (),
-               speed: float = 0.0) -> Frame:
+               speed: float = 0.0, needs: Needs = ALL) -> Frame:
+        """One frame; `needs` says which buffers (and rows) the caller reads."""
         cam = self.camera
         K = cam.K
         x, y, h = ego
@@ -248,19 +289,28 @@ class Renderer:
         bbox[:, 2:] = -np.inf
         R = np.ascontiguousarray(pose.R)
         C = np.ascontiguousarray(pose.C)
-        raster.init_background(R, C, K.fx, K.fy, K.cy, self._ids, self._invz)
-        if n_obj:
-            self._stamp.fill(0)
-        raster.render_faces(verts, fptr, fsurf, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
-                            self._ids, self._invz, self._stamp, amodal, bbox)
+        H, W = cam.height, cam.width
+        polys = [self._region_polygon(r, R, C) for r in scene.regions]
+        if needs.rows is None:
+            rows = np.ones(H, np.uint8)
+        else:
+            rows = np.asarray(needs.rows, dtype=np.uint8).copy()
+            for poly in polys:                  # the region masks read the road on their rows
+                raster_bands.polygon_rows(poly, H, rows)
+        want_inst = bool(needs.instance and needs.rows is None)
+        setup = raster_bands.setup_faces(verts, fptr, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
+                                         W, H, bbox)
         rgb, depth, road, instance = self._outputs()
         counts = np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64)
-        raster.resolve(self._ids, self._invz, scolor, sinst, sroad, self._sky, rgb, depth, road, instance, counts)
-
-        landmarks = [self._landmark_view(lm, bbox[lm.index], int(amodal[lm.index]), int(counts[lm.instance_id]),
-                                         pose) for lm in scene.landmarks]
+        raster_bands.render_bands(rows, R, C, K.fy, K.cy, *setup, fsurf, fflags, fobj, self._ids, self._invz,
+                                  self._stamp, amodal, scolor, sinst, sroad, self._sky, rgb, depth, road, instance,
+                                  counts, want_inst and n_obj > 0, bool(needs.rgb), bool(needs.depth), True, want_inst)
+        landmarks = [self._landmark_view(lm, bbox[lm.index], int(amodal[lm.index]),
+                                         int(counts[lm.instance_id]) if want_inst else -1, pose)
+                     for lm in scene.landmarks]
         lm_by_id = {v.id: v for v in landmarks}
-        regions = [self._region_view(r, pose, road, lm_by_id[r.landmark_id]) for r in scene.regions]
+        regions = [self._region_view(r, poly, pose, road, lm_by_id[r.landmark_id])
+                   for r, poly in zip(scene.regions, polys)]
         return Frame(rgb, depth, road, instance, landmarks, regions, K, pose, (x, y, h))
 
     def _landmark_view(self, lm, box, amodal_px, visible_px, pose) -> LandmarkView:
@@ -273,22 +323,27 @@ class Renderer:
             box2d = [float(v) for v in box]
         else:
             frac_in, box2d = 0.0, None
-        frac_vis = float(visible_px / amodal_px) if amodal_px > 0 else 0.0
+        if visible_px < 0:      # the instance buffer was not rendered
+            frac_vis = float("nan")
+        else:
+            frac_vis = float(visible_px / amodal_px) if amodal_px > 0 else 0.0
         dist = float(np.hypot(lm.x - pose.C[0], lm.y - pose.C[1]))
         return LandmarkView(lm.id, lm.category, lm.color, lm.side, lm.place, lm.instance_id, lm.box3d(), box2d,
                             frac_in, min(frac_vis, 1.0), visible_px, dist)
 
-    def _region_view(self, region, pose, road, lm_view: LandmarkView) -> RegionView:
+    def _region_polygon(self, region, R, C) -> np.ndarray:
         K = self.camera.K
         world = np.column_stack([region.polygon, np.zeros(len(region.polygon))])
-        poly = raster.clip_project(np.ascontiguousarray(world), np.ascontiguousarray(pose.R),
-                                   np.ascontiguousarray(pose.C), K.fx, K.fy, K.cx, K.cy, NEAR_M)
-        amodal = np.zeros(road.shape, np.bool_)
-        visible = np.zeros(road.shape, np.bool_)
-        vis_px = int(raster.fill_region(poly, road, amodal, visible)) if len(poly) >= 3 else 0
+        return raster.clip_project(np.ascontiguousarray(world), R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M)
+
+    def _region_view(self, region, poly, pose, road, lm_view: LandmarkView) -> RegionView:
+        if len(poly) >= 3:
+            y0, x0, amodal, visible, vis_px = raster_bands.fill_region_crop(poly, road)
+        else:
+            y0, x0, amodal, visible, vis_px = 0, 0, np.zeros((0, 0), bool), np.zeros((0, 0), bool), 0
         present = (lm_view.fraction_in_image >= PRESENT_BOX_FRACTION
                    and vis_px >= PRESENT_MASK_FRACTION * road.size)
         c = region.center
         dist = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
-        return RegionView(region.index, region.relation, region.landmark_id, region.polygon, poly, amodal,
-                          visible, vis_px, present, dist)
+        return RegionView(region.index, region.relation, region.landmark_id, region.polygon, poly, int(vis_px),
+                          present, dist, road.shape, (int(y0), int(x0)), amodal, visible)

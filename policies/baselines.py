@@ -40,7 +40,7 @@ def _probs(exists: bool, n: int) -> np.ndarray:
 
 class OraclePolicy(Policy):
     name = "oracle"
-    requirements = Requirements(ground_truth=True)
+    requirements = Requirements(rgb=False, ground_truth=True)   # reads only the ground truth
 
     def _predict(self, obs: Observation) -> Prediction:
         gt = obs.ground_truth

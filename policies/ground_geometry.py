@@ -38,14 +38,13 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
     """World xy of what stands 0.25-2.5 m above the ground within `max_range`,
     from the camera's z-depth (every `step`-th pixel): vehicles, people, cones,
     walls. World z points down (the ground is z = 0)."""
-    d = np.asarray(depth, dtype=np.float64)
+    d = np.asarray(depth)       # only the sampled pixels are converted to float64 below
     if d.ndim != 2:
         return np.zeros((0, 2))
     H, W = d.shape
-    sy = max(1, int(round(step * H / camera.height)))
-    sx = max(1, int(round(step * W / camera.width)))
+    sy, sx = _grid_steps(camera, H, W, step)
     vv, uu = np.mgrid[sy // 2:H:sy, sx // 2:W:sx]
-    z = d[vv, uu].reshape(-1)
+    z = d[vv, uu].reshape(-1).astype(np.float64)
     ok = np.isfinite(z) & (z > 0) & (z < max_range)
     if not ok.any():
         return np.zeros((0, 2))
@@ -54,6 +53,19 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
     pts = camera.backproject_depth(pose, uv, z[ok])
     keep = (pts[:, 2] < -min_height) & (pts[:, 2] > -max_height)
     return pts[keep, :2]
+
+
+def _grid_steps(camera: Camera, H: int, W: int, step: int) -> tuple[int, int]:
+    return max(1, int(round(step * H / camera.height))), max(1, int(round(step * W / camera.width)))
+
+
+def obstacle_rows(camera: Camera, H: int, W: int, step: int = 6) -> np.ndarray:
+    """(H,) uint8, 1 on the depth rows `obstacle_points` reads (the rest may be
+    left unrendered)."""
+    rows = np.zeros(H, np.uint8)
+    sy, _ = _grid_steps(camera, H, W, step)
+    rows[sy // 2:H:sy] = 1
+    return rows
 
 
 def footprint_touches(points: np.ndarray, centre, direction, margin: float, ahead: float = 0.0) -> bool:

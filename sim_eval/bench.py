@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -11,6 +12,7 @@ from envs.highway import WORLDS
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
+from sim_eval.phase_timing import phase_split
 
 STANDARD_CURBSIDE = {
     "id": "bench-curbside", "family": "curbside", "seed": 1,
@@ -81,26 +83,40 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
     return out
 
 
-def bench_loop(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,
-               checkpoint: str | None = None) -> dict:
-    """Closed-loop throughput of a policy on a suite, and where the time goes."""
+def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: int | None = None,
+               checkpoint: str | None = None, warmup: bool = True) -> dict:
+    """Closed-loop throughput of each policy on a suite, in one run, and where
+    the time goes: per-phase milliseconds and shares of the episode wall time
+    (sim, render, policy, control, scoring, io). A warm-up episode per policy
+    (JIT and first calls) is not counted."""
     import tempfile
 
     from policies.registry import make_policy
+    from sim_eval.closed_loop import run_episode
     from sim_eval.run import load_episodes, run_suite
+    from sim_eval.runlog import read_rows
     from sim_eval.suites import suite_path
+    if isinstance(policies, str):
+        policies = (policies,)
     specs = load_episodes(suite_path(suite), episodes)
-    policy = make_policy(policy_name, checkpoint=checkpoint)
-    with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
-        s = run_suite(specs, policy, d, quiet=True)
-        wall = time.perf_counter() - t
-    return {"policy": policy_name, "suite": suite, "episodes": len(specs),
+    out: dict = {"suite": suite, "episodes": len(specs), "policies": {}}
+    for name in policies:
+        policy = make_policy(name, checkpoint=checkpoint if name not in ("oracle",) else None)
+        if warmup and specs:
+            run_episode(specs[0], policy)
+        with tempfile.TemporaryDirectory() as d:
+            t = time.perf_counter()
+            s = run_suite(specs, policy, d, quiet=True)
+            wall = time.perf_counter() - t
+            rows, _ = read_rows(Path(d) / "results.jsonl")
+        out["policies"][name] = {
             "episodes_per_min": round(60.0 * len(specs) / wall, 2),
             "episodes_per_min_in_episodes": None if s["episodes_per_min"] is None else round(s["episodes_per_min"], 2),
-            "time_split_percent": s["time_split"], "policy_ms_per_frame": s["policy_ms_per_frame"],
+            **phase_split(rows, s.get("io_ms") or 0.0),
+            "policy_ms_per_frame": s["policy_ms_per_frame"], "frames": s["frame_count"],
             "goal_reach_rate": s["goal_reach_rate"], "decline_rate": s["decline_rate"],
             "collision_rate": s["collision_rate"], "wall_s": round(wall, 2)}
+    return out
 
 
 def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,

@@ -48,7 +48,7 @@ def _cmd_bench(args) -> int:
                                           getattr(args, "checkpoint", None), workers=_workers_list(args.workers),
                                           backend=args.backend or "both", address=args.ray_address)
     elif args.what == "loop":
-        result = bench.bench_loop(getattr(args, "policy", None) or "gennav", args.suite, args.episodes,
+        result = bench.bench_loop(getattr(args, "policy", None) or ("oracle", "gennav"), args.suite, args.episodes,
                                   getattr(args, "checkpoint", None))
     else:
         raise UserError(f"unknown benchmark {args.what!r}; allowed: render, loop")

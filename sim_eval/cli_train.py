@@ -186,6 +186,7 @@ def argparseSUPPRESS():
 # -- bench model ----------------------------------------------------------------
 def _cmd_bench_model(args) -> int:
     from policies.registry import make_policy
+    args.policy = args.policy or "gennav"
     policy = make_policy(args.policy, checkpoint=args.checkpoint)
     from policies.gennav.policy import GennavPolicy, bench_model
     if not isinstance(policy, GennavPolicy):
@@ -204,7 +205,9 @@ def add_bench_model(bench_parser) -> None:
     for a in bench_parser._actions:
         if a.dest == "what" and a.choices is not None and "model" not in a.choices:
             a.choices = list(a.choices) + ["model"]
-    bench_parser.add_argument("--policy", default="gennav", help="bench model: gennav | gennav-paper")
+    bench_parser.add_argument("--policy", default=None,
+                              help="bench model: gennav | gennav-paper (default gennav); bench loop: one policy "
+                                   "(default: the oracle and gennav)")
     bench_parser.add_argument("--checkpoint", default=None, help="bench model: checkpoint path")
     bench_parser.add_argument("--threads", type=int, default=2, help="bench model: torch threads")
     prev = bench_parser.get_default("fn")

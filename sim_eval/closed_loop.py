@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import math
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -25,6 +24,8 @@ from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.open_loop import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
+from sim_eval.frame_needs import loop_needs
+from sim_eval.phase_timing import PhaseClock
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
 
@@ -99,8 +100,7 @@ def _checked(pred):
 
 def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig(), pool=None) -> dict:
     """One episode; returns its row (never raises for policy or simulation faults)."""
-    t_start = time.perf_counter()
-    timing = {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0}
+    clock = PhaseClock()
     etype = scenario_type(spec)
     row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
            "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth)}
@@ -111,14 +111,19 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         scene = family.build_scene(spec)
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
+        clock.lap("sim")
         renderer = Renderer(spec.camera, reuse_buffers=True)
+        clock.lap("render")
     except Exception as exc:
+        clock.lap("sim")
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
-                "frames": [], **timing}
+                "frames": [], **clock.fields()}
     dt = 1.0 / world.config["policy_frequency"]
     ctrl = GoalController(spec.camera, cfg.controller, dt)
     ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
     policy.reset()
+    needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width)
+    clock.lap("control")
     frames = []
     goal_trace = []
     trajectory = []
@@ -131,28 +136,27 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     t_goal = None
     step = 0
     for step in range(spec.max_steps):
+        clock.lap("sim")                # the outcome checks of the last step
         v = world.vehicle
         ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
         speed = float(v.speed)
         trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
         if step % cfg.ground_every == 0 and not ctrl.state.latched:
-            t0 = time.perf_counter()
-            frame = renderer.render(scene, ego, movers_of(world))
+            frame = renderer.render(scene, ego, movers_of(world), needs=needs)
             present = frame.present_regions
             gt_polys = [p for r in present for p in r.visible_polygons()]
             sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
                                 frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
                                 min((r.distance_m for r in present), default=None))
             obs, sx, sy = make_observation(sample, policy)
-            t1 = time.perf_counter()
-            timing["render_ms"] += (t1 - t0) * 1000
+            clock.lap("render")
             calls += 1
             try:
                 pred = _checked(_call(policy, obs, cfg.policy_timeout_s, pool))
                 if sx != 1.0 or sy != 1.0:
                     pred = pred.scaled(sx, sy)
             except Exception as exc:
-                timing["policy_ms"] += (time.perf_counter() - t1) * 1000
+                clock.lap("policy")
                 cls = classify_exception(exc)
                 errors_by_class[cls] = errors_by_class.get(cls, 0) + 1
                 first_failure = first_failure or (cls, f"{type(exc).__name__}: {exc}")
@@ -164,32 +168,30 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                 meta = pred.meta or {}
                 first_failure = first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
                                                               or failed))
-            t2 = time.perf_counter()
-            timing["policy_ms"] += (t2 - t1) * 1000
+            policy_ms = clock.lap("policy")
             fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
             frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
                            "exist_prob": round(float(pred.exist_prob), 4),
                            "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
-                           "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
+                           "distance_m": sample.distance_m, "ms": round(policy_ms, 3),
                            "pred_polygons": row_polygons(pred.polygons), "error": failed})
             if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
                 frames[-1]["server_ms"] = pred.meta["server_ms"]
+            clock.lap("scoring")
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
-            timing["control_ms"] += (time.perf_counter() - t2) * 1000
-        t3 = time.perf_counter()
         action = ctrl.act(ego, speed)
-        t4 = time.perf_counter()
-        timing["control_ms"] += (t4 - t3) * 1000
+        clock.lap("control")
         try:
             world.advance(action)
         except Exception as exc:
             status, error = "sim_error", f"{type(exc).__name__}: {exc}"
+            clock.lap("sim")
             break
-        timing["sim_ms"] += (time.perf_counter() - t4) * 1000
+        clock.lap("sim")
         v = world.vehicle
         pos = np.array(v.position, dtype=float)
         if v.crashed:
@@ -219,6 +221,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     pos = np.array(v.position, dtype=float)
     final_d = min((float(np.hypot(*(r.center - pos))) for r in scene.regions), default=None)
     world.close()
+    clock.lap("sim")
     error_class = None
     if first_failure is not None and status == "ok":
         status, (error_class, error) = "policy_error", first_failure
@@ -232,8 +235,9 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         "target_distance_m": _initial_target_distance(scene),
         "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
         "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions],
-        "wall_s": round(time.perf_counter() - t_start, 4), **{k: round(val, 3) for k, val in timing.items()},
     })
+    clock.lap("scoring")
+    row.update(clock.fields())
     return row
 
 

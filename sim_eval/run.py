@@ -14,6 +14,7 @@ from policies.base import Policy
 from sim_eval.closed_loop import OUTCOMES, LoopConfig, run_episode
 from sim_eval.failures import error_summary, format_errors
 from sim_eval.metrics import summarize
+from sim_eval.phase_timing import PHASES
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
 from sim_eval.runlog import RowWriter, write_json
 
@@ -77,8 +78,9 @@ def _group(rows: list[dict]) -> dict:
     }
 
 
-def summarize_episodes(rows: list[dict]) -> dict:
-    """summary.json of a closed-loop run, from its rows only."""
+def summarize_episodes(rows: list[dict], io_ms: float | None = None) -> dict:
+    """summary.json of a closed-loop run, from its rows only (and `io_ms`, the
+    time this invocation spent writing them, if given: the I/O phase)."""
     s = _group(rows)
     s["outcomes"] = {o: sum(1 for r in rows if r.get("outcome") == o) for o in OUTCOMES}
     s["status_counts"] = {}
@@ -96,7 +98,9 @@ def summarize_episodes(rows: list[dict]) -> dict:
     s["policy_ms_per_frame"] = fs.get("ms_per_sample")
     wall = sum(r.get("wall_s", 0.0) for r in rows)
     s["episodes_per_min"] = None if wall <= 0 else 60.0 * len(rows) / wall
-    tot = {k: sum(r.get(k, 0.0) for r in rows) for k in ("sim_ms", "render_ms", "policy_ms", "control_ms")}
+    tot = {f"{p}_ms": sum(r.get(f"{p}_ms", 0.0) for r in rows) for p in PHASES}
+    if io_ms is not None:
+        tot["io_ms"] = s["io_ms"] = io_ms
     all_ms = sum(tot.values())
     s["time_split"] = {k.replace("_ms", ""): (None if all_ms == 0 else round(100.0 * v / all_ms, 2))
                        for k, v in tot.items()}
@@ -130,6 +134,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
     from tqdm import tqdm
     import concurrent.futures as futures
     pool = None   # the episode runner times policy calls out itself (interval timer)
+    io_ms = 0.0
     bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True,
                initial=sum(1 for s in {sp.id for sp in specs} if s in done))
     try:
@@ -139,6 +144,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
                     continue
                 row = run_episode(spec, policy, cfg, pool)
                 writer.write(run.stamp(row))
+                io_ms = writer.write_ms
                 done.add(spec.id)
                 bar.update(1)                  # counts finished episodes
                 if row.get("status") == "policy_error" and pool is not None and "did not answer" in str(row.get("error")):
@@ -149,7 +155,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
         bar.close()
         if pool is not None:
             pool.shutdown(wait=False)
-    return finish_closed(run, [s.id for s in specs])
+    return finish_closed(run, [s.id for s in specs], io_ms)
 
 
 def closed_run_info(pol: dict, specs: list, suite) -> dict:
@@ -159,9 +165,9 @@ def closed_run_info(pol: dict, specs: list, suite) -> dict:
             "episodes": len(specs), "episode_ids": [s.id for s in specs], "command": "run"}
 
 
-def finish_closed(run, ids: list) -> dict:
+def finish_closed(run, ids: list, io_ms: float | None = None) -> dict:
     """summary.json of exactly the run's episodes `ids`."""
-    summary = summarize_episodes(run.rows_for(ids))
+    summary = summarize_episodes(run.rows_for(ids), io_ms)
     if run.rejected:
         summary["rejected_rows"] = run.rejected
     write_json(run.out / "summary.json", summary)

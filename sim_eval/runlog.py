@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 
@@ -21,17 +22,21 @@ def _clean(v):
 
 
 class RowWriter:
-    """Appends JSON rows to results.jsonl, flushing and fsyncing each one."""
+    """Appends JSON rows to results.jsonl, flushing and fsyncing each one;
+    `write_ms` is the time spent writing (the run's I/O)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        self.write_ms = 0.0
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "a", encoding="utf-8")
 
     def write(self, row: dict) -> None:
+        t = time.perf_counter()
         self._fh.write(json.dumps(_clean(row), sort_keys=True, allow_nan=False) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
+        self.write_ms += (time.perf_counter() - t) * 1000
 
     def close(self) -> None:
         self._fh.close()

@@ -151,7 +151,7 @@ class Job:
 
 
 def _timing_zero() -> dict:
-    return {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0, "wall_s": 0.0}
+    return {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0, "scoring_ms": 0.0, "wall_s": 0.0}
 
 
 @dataclass

@@ -27,8 +27,8 @@ from sim_eval.runlog import read_rows
 from sim_eval.suites import suite_path
 
 CFG = LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=5.0)
-TIMING = {"wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms"}
-SUMMARY_TIMING = {"episodes_per_min", "time_split", "policy_ms_per_frame", "ms_per_sample"}
+TIMING = {"wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms", "scoring_ms"}
+SUMMARY_TIMING = {"io_ms", "episodes_per_min", "time_split", "policy_ms_per_frame", "ms_per_sample"}
 CRASH = "sim_eval.backends.testing:crash_policy"
 
 

@@ -146,7 +146,7 @@ def test_policy_faults_give_policy_error_rows(policy, text):
 
 
 def _strip(row):
-    return {k: v for k, v in row.items() if k not in ("wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms")
+    return {k: v for k, v in row.items() if k not in ("wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms", "scoring_ms")
             and k != "frames"} | {"frames": [{k: v for k, v in f.items() if k != "ms"} for f in row["frames"]]}
 
 
@@ -164,7 +164,7 @@ def test_resumed_run_gives_the_same_summary(tmp_path):
     with open(tmp_path / "part" / "results.jsonl", "a") as fh:
         fh.write('{"id": "smoke-00')           # killed mid-write
     resumed = run_suite(specs, make_policy("oracle"), tmp_path / "part", resume=True, cfg=cfg, quiet=True)
-    drop = ("episodes_per_min", "time_split", "policy_ms_per_frame")
+    drop = ("episodes_per_min", "time_split", "policy_ms_per_frame", "io_ms")
     assert {k: v for k, v in full.items() if k not in drop} == {k: v for k, v in resumed.items() if k not in drop}
     rows = [json.loads(line) for line in (tmp_path / "part" / "results.jsonl").read_text().splitlines()]
     assert sorted(r["id"] for r in rows) == sorted(s.id for s in specs)

@@ -18,7 +18,7 @@ from sim_eval.run import load_episodes, run_suite
 from sim_eval.suites import suite_path
 
 CFG = LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=10.0)
-TIMING = {"wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms", "ms", "server_ms", "run"}
+TIMING = {"wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms", "scoring_ms", "ms", "server_ms", "run"}
 
 
 def rows(out: Path) -> dict:

@@ -1,0 +1,25 @@
+"""Issue 21: the faster loop gives the rows recorded before it (trajectories,
+outcomes, frame scores; timing fields aside) on smoke at 320x180 and the
+first core episodes, for the oracle and gennav."""
+import json
+
+import pytest
+
+from tests.sim_eval.rows_fixture import CASES, FIXTURE, case_key, case_rows
+
+RECORDED = json.loads(FIXTURE.read_text())
+# gennav: the first smoke episodes and the first core one (the recording has more; kept fast)
+SELECT = {("oracle", "smoke"): None, ("oracle", "core"): None, ("gennav", "smoke"): 3, ("gennav", "core"): 1}
+
+
+@pytest.mark.parametrize("policy", ["oracle", "gennav"])
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_rows_as_recorded(policy, case):
+    suite, episodes, camera = case
+    want = RECORDED[case_key(policy, *case)]
+    n = SELECT[(policy, suite)]
+    n = len(want) if n is None else n
+    got = case_rows(policy, suite, n, camera)
+    assert len(got) == n
+    for g, w in zip(got, want[:n]):
+        assert g == w, g["id"]
