@@ -40,6 +40,42 @@ _BASE_CONFIG = {
 }
 
 
+class NearRoad(Road):
+    """highway-env's Road whose collision step checks each vehicle only
+    against the static objects that can pass highway-env's own spherical
+    pre-check (`_is_colliding`: centre distance <= half the diagonals' sum +
+    speed * dt); the others would return "no collision" and change nothing,
+    so the collisions are the same, in the same order, at a fraction of the
+    per-object Python calls. Objects do not move (Road.step never steps them)."""
+
+    _objects_key: tuple = ()
+    _pos: np.ndarray = np.zeros((0, 2))
+    _half_diag: np.ndarray = np.zeros(0)
+
+    def _object_table(self) -> tuple[np.ndarray, np.ndarray]:
+        key = tuple(id(o) for o in self.objects)
+        if key != self._objects_key:
+            self._objects_key = key
+            self._pos = np.array([o.position for o in self.objects], dtype=float).reshape(-1, 2)
+            self._half_diag = np.array([o.diagonal for o in self.objects], dtype=float) / 2
+        return self._pos, self._half_diag
+
+    def step(self, dt: float) -> None:
+        for vehicle in self.vehicles:
+            vehicle.step(dt)
+        pos, half_diag = self._object_table()
+        for i, vehicle in enumerate(self.vehicles):
+            for other in self.vehicles[i + 1:]:
+                vehicle.handle_collisions(other, dt)
+            if not len(pos):
+                continue
+            dist = np.hypot(pos[:, 0] - vehicle.position[0], pos[:, 1] - vehicle.position[1])
+            # a generous margin over the exact pre-check: rounding can only keep more objects, never fewer
+            reach = half_diag + vehicle.diagonal / 2 + abs(vehicle.speed) * dt
+            for j in np.flatnonzero(dist <= reach * 1.01 + 1e-3):
+                vehicle.handle_collisions(self.objects[j], dt)
+
+
 def _obstacles(world: AbstractEnv, scene: Scene) -> None:
     """Every landmark becomes a solid highway-env obstacle of its footprint,
     coloured explicitly (a crashed object would otherwise turn red)."""
@@ -115,7 +151,7 @@ class CurbsideWorld(_SceneWorld, AbstractEnv):
         yp = cb.PARK_IN + pw / 2
         net.add_lane("p", "q", StraightLane([L0, yp], [L1, yp], width=pw, line_types=(c, c), speed_limit=5.0))
         net.add_lane("q", "p", StraightLane([L1, -yp], [L0, -yp], width=pw, line_types=(c, c), speed_limit=5.0))
-        self.road = Road(network=net, np_random=self.np_random, record_history=False)
+        self.road = NearRoad(network=net, np_random=self.np_random, record_history=False)
         spec = self.scene.spec
         ego = _ego(self, self.scene, spec.ego.speed_mps)
         _obstacles(self, self.scene)
@@ -177,7 +213,7 @@ class ParkingWorld(_SceneWorld, ParkingEnv):
             net.add_lane("b", "c", StraightLane([x, -y0], [x, -y1], width=pk.SPOT_W, line_types=lt))
         net.add_lane("s", "e", StraightLane([pk.X_MIN, 0.0], [pk.X_MAX, 0.0], width=2 * pk.AISLE_HALF,
                                              line_types=(LineType.NONE, LineType.NONE)))
-        self.road = Road(network=net, np_random=self.np_random, record_history=False)
+        self.road = NearRoad(network=net, np_random=self.np_random, record_history=False)
 
     def _create_vehicles(self) -> None:
         spec = self.scene.spec

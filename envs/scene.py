@@ -144,6 +144,7 @@ class Scene:
     road_heading: float = 0.0
     extent: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # xmin, xmax, ymin, ymax
     _geometry: object = field(default=None, repr=False, compare=False)
+    _road: object = field(default=None, repr=False, compare=False)
 
     def landmark(self, landmark_id: str) -> PlacedLandmark:
         for lm in self.landmarks:
@@ -154,11 +155,10 @@ class Scene:
     def is_road(self, xy) -> bool:
         """Whether a ground point lies on a drivable patch (as the road mask has it:
         painted lines on the road, e.g. between parking bays, are drivable too)."""
-        p = np.asarray(xy, dtype=np.float64)
-        for g in self.ground:
-            if g.road and _inside_convex(g.polygon, p):
-                return True
-        return False
+        if self._road is None:
+            from envs.scene_road import RoadPatches   # numba: loaded only by who asks
+            self._road = RoadPatches([g.polygon for g in self.ground if g.road])
+        return self._road.contains(xy)
 
 
 def _inside_convex(poly: np.ndarray, p: np.ndarray) -> bool:

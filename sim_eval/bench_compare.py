@@ -1,0 +1,79 @@
+"""`python -m sim_eval.bench_compare [COMMIT]`: closed-loop episodes/min of
+this tree beside another commit's, in one run, alternating (reference, this,
+reference, this) so both see the same machine load; the ratio is of the
+second round (the first pays the JIT compilation of each tree).
+
+COMMIT defaults to the code before the closed loop's speed-ups: the parent of
+the `World.advance` commit. It is checked out with `git worktree add` into a
+temporary directory, removed afterwards."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def default_reference() -> str:
+    """The parent of the commit that introduced World.advance."""
+    return _git("rev-parse", _git("log", "--grep", "World.advance", "-1", "--format=%H") + "^")
+
+
+def _episodes_per_min(out: dict, policy: str) -> float:
+    """Both output formats: one policy (old) or `policies` (this tree)."""
+    if "policies" in out:
+        return float(out["policies"][policy]["episodes_per_min"])
+    return float(out["episodes_per_min"])
+
+
+def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None) -> float:
+    cmd = [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--json", "--policy", policy, "--suite", suite]
+    if episodes:
+        cmd += ["--episodes", str(episodes)]
+    env = {**os.environ, "PYTHONPATH": str(tree), "HF_HUB_OFFLINE": "1"}
+    res = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
+    return _episodes_per_min(json.loads(res.stdout.strip().splitlines()[-1]), policy)
+
+
+def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smoke",
+            episodes: int | None = None, rounds: int = 2) -> dict:
+    ref = commit or default_reference()
+    with tempfile.TemporaryDirectory(prefix="sim-eval-ref-") as d:
+        tree = Path(d) / "ref"
+        _git("worktree", "add", "--detach", str(tree), ref)
+        try:
+            runs = []
+            for _ in range(rounds):
+                runs.append({"reference": bench_tree(tree, policy, suite, episodes),
+                             "this": bench_tree(ROOT, policy, suite, episodes)})
+        finally:
+            _git("worktree", "remove", "--force", str(tree))
+    last = runs[-1]
+    return {"reference_commit": ref, "this_commit": _git("rev-parse", "HEAD"), "policy": policy, "suite": suite,
+            "episodes_per_min": runs, "ratio": round(last["this"] / last["reference"], 2),
+            "load_avg_1min": round(os.getloadavg()[0], 2)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("commit", nargs="?", default=None)
+    ap.add_argument("--policy", default="oracle")
+    ap.add_argument("--suite", default="smoke")
+    ap.add_argument("--episodes", type=int, default=None)
+    ap.add_argument("--rounds", type=int, default=2)
+    a = ap.parse_args(argv)
+    print(json.dumps(compare(a.commit, a.policy, a.suite, a.episodes, a.rounds)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
