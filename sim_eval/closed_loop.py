@@ -24,7 +24,7 @@ from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.open_loop import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, classify_exception, meta_error
-from sim_eval.frame_needs import loop_needs
+from sim_eval.frame_needs import loop_needs, policy_view
 from sim_eval.phase_timing import PhaseClock
 from sim_eval.report.runs import row_polygons
 from sim_eval.scoring import score
@@ -41,6 +41,7 @@ class LoopConfig:
     camera_height: int | None = None
     controller: ControllerConfig = ControllerConfig()
     pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
+    render_at_policy_resolution: bool = False   # opt-in, changes the policy's input: frame_needs.PolicyView
 
     def __post_init__(self) -> None:
         """Checked where it enters (the CLI checks the flags first): a bad value is a ConfigError."""
@@ -122,7 +123,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     ctrl = GoalController(spec.camera, cfg.controller, dt)
     ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
     policy.reset()
-    needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width)
+    pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
+    needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width, pview is not None)
     clock.lap("control")
     frames = []
     goal_trace = []
@@ -142,11 +144,14 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         speed = float(v.speed)
         trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
         if step % cfg.ground_every == 0 and not ctrl.state.latched:
-            frame = renderer.render(scene, ego, movers_of(world), needs=needs)
+            movers = movers_of(world)
+            frame = renderer.render(scene, ego, movers, needs=needs)
+            prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if pview is None else \
+                pview.render(scene, ego, movers)
             present = frame.present_regions
             gt_polys = [p for r in present for p in r.visible_polygons()]
-            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
-                                frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
+            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
+                                pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
                                 min((r.distance_m for r in present), default=None))
             obs, sx, sy = make_observation(sample, policy)
             clock.lap("render")

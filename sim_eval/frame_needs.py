@@ -3,16 +3,50 @@ the rest: the policy's declared inputs, the region masks (always exact: the
 renderer renders their rows) and the controller's depth rows."""
 from __future__ import annotations
 
-from envs.render import Needs
+from dataclasses import replace
+
+from envs.render import Needs, Renderer
+from envs.spec import CameraSpec
 from policies.base import Requirements
 from policies.controller import GoalController
 from policies.ground_geometry import obstacle_rows
 
 
-def loop_needs(req: Requirements, ctrl: GoalController, height: int, width: int) -> Needs:
+def loop_needs(req: Requirements, ctrl: GoalController, height: int, width: int,
+               policy_view: bool = False) -> Needs:
     """RGB only if the policy declares it; depth on every row if the policy
     declares it (or anything else that needs whole rows), else only on the
-    controller's obstacle rows; never the instance buffer (nobody reads it)."""
-    whole = bool(req.rgb or req.depth or req.road)
+    controller's obstacle rows; never the instance buffer (nobody reads it).
+    With a PolicyView (`policy_view`), the policy's buffers come from it."""
+    whole = bool(req.rgb or req.depth or req.road) and not policy_view
     rows = None if whole else obstacle_rows(ctrl.camera, height, width)
-    return Needs(rgb=bool(req.rgb), depth=True, road=True, instance=False, rows=rows)
+    return Needs(rgb=bool(req.rgb) and not policy_view, depth=True, road=True, instance=False, rows=rows)
+
+
+class PolicyView:
+    """Opt-in (`LoopConfig.render_at_policy_resolution`): the policy's
+    declared buffers rendered directly at its declared resolution by a second
+    camera, instead of the full frame resized. The ground truth and the
+    controller's depth stay at the scenario's resolution; the policy's input
+    pixels differ from the resized ones (edges, thin lines), so its answers,
+    and the frame scores, may differ: not the default."""
+
+    def __init__(self, camera: CameraSpec, req: Requirements):
+        w, h = req.resolution
+        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=True)
+        self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth), road=bool(req.road), instance=False)
+
+    def render(self, scene, ego, movers) -> tuple:
+        """(rgb, depth, road) at the policy's resolution (buffers it did not declare are stale)."""
+        f = self.renderer.render(scene, ego, movers, needs=self.needs)
+        return f.rgb, f.depth, f.road
+
+
+def policy_view(req: Requirements, camera: CameraSpec, enabled: bool) -> PolicyView | None:
+    """A PolicyView when enabled and the policy asks for another resolution
+    (and reads no ground truth, which is at the scenario's resolution)."""
+    if not enabled or req.resolution is None or req.ground_truth:
+        return None
+    if tuple(req.resolution) == (camera.width, camera.height):
+        return None
+    return PolicyView(camera, req)

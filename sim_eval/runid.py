@@ -135,7 +135,9 @@ def closed_identity(pol: dict, cfg, suite: str | None = None) -> RunIdentity:
     return RunIdentity(CLOSED, pol["policy"], pol["policy_config"], pol["checkpoint_sha256"], suite=suite,
                        resolution=res, controller=to_dict(cfg.controller),
                        loop={"ground_every": cfg.ground_every, "policy_timeout_s": cfg.policy_timeout_s,
-                             "pass_margin_m": cfg.pass_margin_m},
+                             "pass_margin_m": cfg.pass_margin_m,
+                             **({"render_at_policy_resolution": True}
+                                if getattr(cfg, "render_at_policy_resolution", False) else {})},
                        stress=(), sim_eval_version=sim_eval_version())
 
 
