@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import math
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -25,7 +24,9 @@ from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
 from sim_eval.open_loop import EvalSample, make_observation
 from sim_eval.failures import InvalidPrediction, PolicyTimeout, classify_exception, meta_error
+from sim_eval.frame_needs import loop_needs, policy_view
 from sim_eval.metrics.temporal import episode_temporal
+from sim_eval.phase_timing import PhaseClock
 from sim_eval.rows import OUTCOMES, row_polygons  # noqa: F401 (OUTCOMES: also closed_loop's name)
 from sim_eval.scoring import score
 from sim_eval.solvability import amodal_polygons, row_fields
@@ -45,6 +46,7 @@ class LoopConfig:
     controller: ControllerConfig = ControllerConfig()
     pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
     stress: tuple = ()               # stress conditions (canonical NAME[:SEVERITY]) on what the policy receives
+    render_at_policy_resolution: bool = False   # opt-in, changes the policy's input: frame_needs.PolicyView
 
     def __post_init__(self) -> None:
         """Checked where it enters (the CLI checks the flags first): a bad value is a ConfigError."""
@@ -101,8 +103,7 @@ def _checked(pred):
 
 def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig(), pool=None) -> dict:
     """One episode; returns its row (never raises for policy or simulation faults)."""
-    t_start = time.perf_counter()
-    timing = {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0}
+    clock = PhaseClock()
     etype = scenario_type(spec)
     row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
            "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth),
@@ -116,11 +117,14 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         scene = family.build_scene(spec)
         world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
         world.reset(seed=int(spec.seed))
+        clock.lap("sim")
         renderer = Renderer(spec.camera, reuse_buffers=True, appearance=spec.appearance)
         row.update(row_fields(scene, spec.camera, spec.ego.speed_mps))   # sim_eval.solvability
+        clock.lap("render")
     except Exception as exc:
+        clock.lap("sim")
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
-                "frames": [], **timing}
+                "frames": [], **clock.fields()}
     dt = 1.0 / world.config["policy_frequency"]
     ctrl = GoalController(spec.camera, cfg.controller, dt)
     ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
@@ -129,6 +133,9 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     decoy = decoy_frame_fn(spec) if stressor is not None and stressor.stress.has("shuffled_image") else None
     if stressor is not None and stressor.instruction(spec.instruction) != spec.instruction:
         row["policy_instruction"] = stressor.instruction(spec.instruction)
+    pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
+    needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width, pview is not None)
+    clock.lap("control")
     frames = []
     goal_trace = []
     trajectory = []
@@ -142,32 +149,34 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     commit_step = None                  # the control step the controller committed (latched)
     step = 0
     for step in range(spec.max_steps):
+        clock.lap("sim")                # the outcome checks of the last step
         v = world.vehicle
         ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
         speed = float(v.speed)
         trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
         if step % cfg.ground_every == 0 and not ctrl.state.latched:
-            t0 = time.perf_counter()
-            frame = renderer.render(scene, ego, movers_of(world))
+            movers = movers_of(world)
+            frame = renderer.render(scene, ego, movers, needs=needs)
+            prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if pview is None else \
+                pview.render(scene, ego, movers)
             present = frame.present_regions
             gt_polys = [p for r in present for p in r.visible_polygons()]
-            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, frame.rgb,
-                                frame.depth, frame.road, frame.gt_mask, gt_polys, spec.camera,
+            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
+                                pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
                                 min((r.distance_m for r in present), default=None),
                                 amodal_polygons(frame) if policy.requirements.ground_truth else None)
             if stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
                 yaw_rate = _yaw_rate(trajectory, dt)
                 sample = stressor.sample(sample, step, Motion(abs(speed), yaw_rate), decoy, phase_m=ego[0])
             obs, sx, sy = make_observation(sample, policy)
-            t1 = time.perf_counter()
-            timing["render_ms"] += (t1 - t0) * 1000
+            clock.lap("render")
             calls += 1
             try:
                 pred = _checked(_call(policy, obs, cfg.policy_timeout_s, pool))
                 if sx != 1.0 or sy != 1.0:
                     pred = pred.scaled(sx, sy)
             except Exception as exc:
-                timing["policy_ms"] += (time.perf_counter() - t1) * 1000
+                clock.lap("policy")
                 cls = classify_exception(exc)
                 errors_by_class[cls] = errors_by_class.get(cls, 0) + 1
                 first_failure = first_failure or (cls, f"{type(exc).__name__}: {exc}")
@@ -179,35 +188,33 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                 meta = pred.meta or {}
                 first_failure = first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
                                                               or failed))
-            t2 = time.perf_counter()
-            timing["policy_ms"] += (t2 - t1) * 1000
+            policy_ms = clock.lap("policy")
             fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
             frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
                            "exist_prob": round(float(pred.exist_prob), 4),
                            "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
                            "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
-                           "distance_m": sample.distance_m, "ms": round((t2 - t1) * 1000, 3),
+                           "distance_m": sample.distance_m, "ms": round(policy_ms, 3),
                            "pred_polygons": row_polygons(pred.polygons), "error": failed})
             if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
                 frames[-1]["server_ms"] = pred.meta["server_ms"]
+            clock.lap("scoring")
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
             frames[-1]["ctrl"] = ctrl.phase              # the controller's state after this grounding
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
-            timing["control_ms"] += (time.perf_counter() - t2) * 1000
-        t3 = time.perf_counter()
         action = ctrl.act(ego, speed)
         if commit_step is None and ctrl.state.latched:
             commit_step = step
-        t4 = time.perf_counter()
-        timing["control_ms"] += (t4 - t3) * 1000
+        clock.lap("control")
         try:
             world.advance(action)
         except Exception as exc:
             status, error = "sim_error", f"{type(exc).__name__}: {exc}"
+            clock.lap("sim")
             break
-        timing["sim_ms"] += (time.perf_counter() - t4) * 1000
+        clock.lap("sim")
         v = world.vehicle
         pos = np.array(v.position, dtype=float)
         if v.crashed:
@@ -237,6 +244,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     pos = np.array(v.position, dtype=float)
     final_d = min((float(np.hypot(*(r.center - pos))) for r in scene.regions), default=None)
     world.close()
+    clock.lap("sim")
     error_class = None
     if first_failure is not None and status == "ok":
         status, (error_class, error) = "policy_error", first_failure
@@ -250,10 +258,11 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         "target_distance_m": _initial_target_distance(scene),
         "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
         "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions], "commit_step": commit_step,
-        "wall_s": round(time.perf_counter() - t_start, 4), **{k: round(val, 3) for k, val in timing.items()},
     })
     row["temporal"] = episode_temporal(frames, trajectory, goal_trace, row["regions"], spec.camera, commit_step,
                                        dt, etype == "no-target").to_dict()
+    clock.lap("scoring")
+    row.update(clock.fields())
     return row
 
 

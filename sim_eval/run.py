@@ -30,6 +30,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
     from tqdm import tqdm
     import concurrent.futures as futures
     pool = None   # the episode runner times policy calls out itself (interval timer)
+    io_ms = 0.0
     bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True,
                initial=sum(1 for s in {sp.id for sp in specs} if s in done))
     try:
@@ -39,6 +40,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
                     continue
                 row = run_episode(spec, policy, cfg, pool)
                 writer.write(run.stamp(row))
+                io_ms = writer.write_ms
                 done.add(spec.id)
                 bar.update(1)                  # counts finished episodes
                 if row.get("status") == "policy_error" and pool is not None and "did not answer" in str(row.get("error")):
@@ -49,7 +51,7 @@ def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, re
         bar.close()
         if pool is not None:
             pool.shutdown(wait=False)
-    return finish_closed(run, [s.id for s in specs])
+    return finish_closed(run, [s.id for s in specs], io_ms)
 
 
 def closed_run_info(pol: dict, specs: list, suite) -> dict:
@@ -62,9 +64,9 @@ def closed_run_info(pol: dict, specs: list, suite) -> dict:
             "command": "run"}
 
 
-def finish_closed(run, ids: list) -> dict:
+def finish_closed(run, ids: list, io_ms: float | None = None) -> dict:
     """summary.json of exactly the run's episodes `ids`."""
-    summary = summarize_episodes(run.rows_for(ids))
+    summary = summarize_episodes(run.rows_for(ids), io_ms)
     if run.rejected:
         summary["rejected_rows"] = run.rejected
     write_json(run.out / "summary.json", summary)

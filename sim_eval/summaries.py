@@ -13,6 +13,7 @@ from sim_eval.metrics.intervals import wilson_pct
 from sim_eval.metrics.paired import paired_summary
 from sim_eval.metrics.summary_intervals import closed_group_intervals, frame_intervals, merge_intervals, open_intervals
 from sim_eval.metrics.temporal import summarize_temporal
+from sim_eval.phase_timing import PHASES
 from sim_eval.rows import OUTCOMES
 
 REACH_BINS = (("15-30", 0.0, 30.0), ("30-45", 30.0, 45.0), ("45+", 45.0, float("inf")))
@@ -42,7 +43,7 @@ def _group(rows: list[dict]) -> dict:
     }
 
 
-def summarize_episodes(rows: list[dict]) -> dict:
+def summarize_episodes(rows: list[dict], io_ms: float | None = None) -> dict:
     """summary.json of a closed-loop run, from its rows only."""
     s = _group(rows)
     s["outcomes"] = {o: sum(1 for r in rows if r.get("outcome") == o) for o in OUTCOMES}
@@ -62,7 +63,9 @@ def summarize_episodes(rows: list[dict]) -> dict:
     s["policy_ms_per_frame"] = fs.get("ms_per_sample")
     wall = sum(r.get("wall_s", 0.0) for r in rows)
     s["episodes_per_min"] = None if wall <= 0 else 60.0 * len(rows) / wall
-    tot = {k: sum(r.get(k, 0.0) for r in rows) for k in ("sim_ms", "render_ms", "policy_ms", "control_ms")}
+    tot = {f"{p}_ms": sum(r.get(f"{p}_ms", 0.0) for r in rows) for p in PHASES}
+    if io_ms is not None:                      # the time this invocation spent writing rows: the I/O phase
+        tot["io_ms"] = s["io_ms"] = io_ms
     all_ms = sum(tot.values())
     s["time_split"] = {k.replace("_ms", ""): (None if all_ms == 0 else round(100.0 * v / all_ms, 2))
                        for k, v in tot.items()}

@@ -24,11 +24,11 @@ def _cmd_render(args) -> int:
 def _cmd_loop(args) -> int:
     from sim_eval import bench
     if args.workers:   # --workers 1,2: scaling on local and/or Ray
-        result = bench.bench_loop_scaling(args.policy, args.suite, args.episodes, args.checkpoint,
+        result = bench.bench_loop_scaling(args.policy or "gennav", args.suite, args.episodes, args.checkpoint,
                                           workers=workers_list(args.workers), backend=args.backend or "both",
                                           address=args.ray_address)
     else:
-        result = bench.bench_loop(args.policy, args.suite, args.episodes, args.checkpoint)
+        result = bench.bench_loop(args.policy or ("oracle", "gennav"), args.suite, args.episodes, args.checkpoint)
     print_result(result, args.json)
     return 0
 
@@ -68,7 +68,8 @@ def register(sub) -> None:
     r.set_defaults(fn=_cmd_render)
 
     lp = what.add_parser("loop", help="closed-loop episodes/min of a policy on a suite (and worker scaling)")
-    lp.add_argument("--policy", default="gennav")
+    lp.add_argument("--policy", default=None, help="one policy (default: the oracle and gennav in one run; "
+                    "with --workers: gennav)")
     lp.add_argument("--checkpoint", default=None)
     lp.add_argument("--suite", default="smoke", help="suite name or file")
     lp.add_argument("--episodes", type=positive_int("--episodes"), default=None, help="first N episodes")
