@@ -13,7 +13,7 @@ from sim_eval.runid import RunError
 from sim_eval.solvability import check_spec
 
 CFG = LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=5.0)
-WALL = ("episodes_per_min", "time_split", "policy_ms_per_frame")
+WALL = ("episodes_per_min", "time_split", "policy_ms_per_frame", "io_ms")
 
 
 @pytest.mark.parametrize("names", [("smoke", "no-target-stress"),

@@ -22,4 +22,16 @@ def test_rows_as_recorded(policy, case):
     got = case_rows(policy, suite, n, camera)
     assert len(got) == n
     for g, w in zip(got, want[:n]):
-        assert g == w, g["id"]
+        assert set(w) <= set(g), g["id"]
+        assert _as_recorded(g, w) == w, g["id"]
+
+
+def _as_recorded(got: dict, want: dict) -> dict:
+    """`got` cut to the fields the recording has: fields added to rows since
+    (temporal metrics, solvability, stress, the controller's phase) are not
+    what this test guards; every recorded field must be unchanged."""
+    out = {k: got[k] for k in want}
+    if "frames" in want:
+        keys = set().union(*(f.keys() for f in want["frames"])) if want["frames"] else set()
+        out["frames"] = [{k: v for k, v in f.items() if k in keys} for f in got["frames"]]
+    return out
