@@ -23,8 +23,8 @@ from websockets.sync.client import connect
 
 from policies.base import Observation, Policy, Prediction, Requirements
 from policies.errors import PolicyError
-from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation, pack,
-                                      parse_metadata, unpack)
+from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation,
+                                      make_packer, pack, parse_metadata, unpack)
 
 TOO_BIG = 1009   # WebSocket close code: message too big
 # websockets >= 17 warns when connect() is used without `with` unless asked for the connection directly
@@ -57,6 +57,7 @@ class RemotePolicy(Policy):
         self._ids = itertools.count(1)
         self._episodes = itertools.count(0)
         self._ws = None
+        self._packer = None
         try:
             self._open()
         except RemotePolicyError as exc:
@@ -107,6 +108,7 @@ class RemotePolicy(Policy):
         d["_ws"] = None
         d["_ids"] = None
         d["_episodes"] = None
+        d["_packer"] = None
         return d
 
     def __setstate__(self, d):
@@ -135,7 +137,7 @@ class RemotePolicy(Policy):
             try:
                 if self._ws is None:
                     self._open()
-                self._ws.send(pack(message))
+                self._send(message)
                 deadline = time.monotonic() + self.timeout_s
                 while True:
                     left = deadline - time.monotonic()
@@ -175,6 +177,19 @@ class RemotePolicy(Policy):
                 raise RemotePolicyError("connection", f"{why}; gave up after {attempt} reconnects")
             time.sleep(self.backoff_s * 2 ** attempt)
             attempt += 1
+
+    def _send(self, message: dict) -> None:
+        """Pack into one reused buffer (a fresh 4 MB buffer per 1600x900 frame cost more in page
+        faults than the packing itself) and send it."""
+        if self._packer is None:
+            self._packer = make_packer()
+        self._packer.reset()
+        self._packer.pack(message)
+        view = self._packer.getbuffer()
+        try:
+            self._ws.send(view)
+        finally:
+            view.release()
 
     def reset(self) -> None:
         if self._ws is None:

@@ -59,6 +59,11 @@ def _unpack_hook(obj: dict):
     return obj
 
 
+def make_packer() -> msgpack.Packer:
+    """A reusable packer (`reset()`, `pack(msg)`, `getbuffer()`): one buffer for every message."""
+    return msgpack.Packer(default=_pack_default, use_bin_type=True, autoreset=False)
+
+
 def pack(message: dict) -> bytes:
     return msgpack.packb(message, default=_pack_default, use_bin_type=True)
 
