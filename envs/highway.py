@@ -184,16 +184,6 @@ class ParkingWorld(_SceneWorld, ParkingEnv):
                     "add_walls": False, "vehicles_count": 0, "centering_position": [0.3, 0.5]})
         return cfg
 
-    def advance(self, action) -> None:
-        """One policy step of the dynamics (highway-env's `step` without its
-        observation, reward and info, which nobody here reads: building the
-        kinematics observation through pandas took about 60% of a step). The
-        vehicles move exactly as under `step`."""
-        if self.road is None or self.vehicle is None:
-            raise RuntimeError("advance() before reset()")
-        self.time += 1 / self.config["policy_frequency"]
-        self._simulate(action)
-
     def _reward(self, action) -> float:
         return 0.0
 
