@@ -325,10 +325,6 @@ NOISY_ORACLE_OPTIONS = (
 )
 
 
-def _mllm_options() -> tuple[Option, ...] | None:
-    return None   # MLLMConfig validates its own fields (types, ranges, unknown keys)
-
-
 def _builtin_entries() -> list[PolicyEntry]:
     b = BUILTIN
     no_ckpt = dict(source=b, takes_checkpoint=False)
@@ -356,7 +352,7 @@ def _builtin_entries() -> list[PolicyEntry]:
         PolicyEntry("gennav-paper", _gennav("gennav-paper"), "GENNAV, paper-faithful configuration", source=b,
                     reads_ground_truth=False, options=GENNAV_OPTIONS),
         PolicyEntry("mllm", _mllm, "a VLM over an OpenAI-compatible API (the paper's MLLM prompts)", source=b,
-                    reads_ground_truth=False, options=_mllm_options()),
+                    reads_ground_truth=False, options=None),  # MLLMConfig checks its own fields
         PolicyEntry("remote", _remote, "a policy served over WebSocket (`sim-eval serve`, protocol 1)",
                     source=b, reads_ground_truth=False, options=REMOTE_OPTIONS),
     ]

@@ -119,7 +119,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         world.reset(seed=int(spec.seed))
         clock.lap("sim")
         renderer = Renderer(spec.camera, reuse_buffers=True, appearance=spec.appearance)
-        row.update(row_fields(scene, spec.camera, spec.ego.speed_mps))   # sim_eval.solvability
+        row.update(row_fields(scene, spec.camera, spec.ego.speed_mps, renderer))   # sim_eval.solvability
         clock.lap("render")
     except Exception as exc:
         clock.lap("sim")

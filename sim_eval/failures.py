@@ -88,6 +88,14 @@ def format_errors(summary: dict) -> str:
             f" ({'-' if rate is None else f'{rate:.1f}'}%; by class: {classes}); sim errors {e.get('sim_errors', 0)}")
 
 
+def failed_calls_text(summary: dict, by_class: bool = False) -> str:
+    """"failed/calls" of a summary's `errors` (with "(class n, ...)" if `by_class`), for every table."""
+    e = summary.get("errors") or {}
+    text = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
+    by = ", ".join(f"{k} {v}" for k, v in (e.get("errors_by_class") or {}).items()) if by_class else ""
+    return text + (f" ({by})" if by else "")
+
+
 def error_rate_exceeded(summary: dict, max_rate: float = DEFAULT_MAX_ERROR_RATE) -> str | None:
     """A one-line message if more than `max_rate` of the policy calls failed."""
     e = summary.get("errors") or {}

@@ -17,7 +17,7 @@ import numpy as np
 
 from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation, Policy
-from sim_eval.failures import classify_exception, format_errors, meta_error
+from sim_eval.failures import classify_exception, failed_calls_text, format_errors, meta_error
 from sim_eval.metrics.intervals import fmt_ci
 from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
 from sim_eval.runlog import RowWriter, write_json
@@ -181,8 +181,7 @@ def format_table(entries: list[tuple[str, dict]]) -> str:
     lines = [head, "-" * len(head)]
     for name, s in entries:
         label = name + (" [reads GT]" if s.get("reads_ground_truth") else "")
-        e = s.get("errors") or {}
-        failed = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
+        failed = failed_calls_text(s)
         lines.append(f"{label:28s} {c(s, 'msIoU'):>23s} {c(s, 'P@0.1'):>23s} {c(s, 'P@0.2'):>23s} "
                      f"{c(s, 'accuracy'):>23s} {c(s, 'gIoU'):>23s} {_fmt(s.get('ms_per_sample')):>10s} "
                      f"{failed:>14s}")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from envs.families import family_module
-from envs.render import PRESENT_MASK_FRACTION, Renderer
+from envs.render import PRESENT_MASK_FRACTION, Needs, Renderer
 from envs.spec import CameraSpec, ScenarioSpec
 from policies.controller import ControllerConfig
 
@@ -44,8 +44,10 @@ def braking_distance(speed_mps: float, decel_mps2: float | None = None) -> float
 
 
 def check_scene(scene, camera: CameraSpec, speed_mps: float, decel_mps2: float | None = None,
-                step_m: float = STEP_M) -> Solvability:
-    """The nominal-approach check on a built scene (see the module doc)."""
+                step_m: float = STEP_M, renderer: Renderer | None = None) -> Solvability:
+    """The nominal-approach check on a built scene (see the module doc). Only
+    presence is read, so only the target regions' rows are rendered; `renderer`
+    (of `camera`) may be the episode's own, to reuse its buffers."""
     if not scene.regions:
         return Solvability(None, "")
     x0, y0, h = scene.ego_start
@@ -57,20 +59,22 @@ def check_scene(scene, camera: CameraSpec, speed_mps: float, decel_mps2: float |
     if last < 0:
         return Solvability(False, f"every target region ends behind the start or within the braking distance "
                                   f"({brake:.1f} m)", None, brake)
-    renderer = Renderer(camera, reuse_buffers=True)
+    renderer = renderer or Renderer(camera, reuse_buffers=True)
+    # presence reads the region masks (their rows are always rendered) and the landmarks' boxes: nothing else
+    presence_only = Needs(rgb=False, depth=False, road=True, instance=False, rows=np.zeros(camera.height, np.uint8))
     for s in np.arange(0.0, last + 1e-9, step_m):
         x, y = start + s * heading
-        frame = renderer.render(scene, (float(x), float(y), float(h)))
+        frame = renderer.render(scene, (float(x), float(y), float(h)), needs=presence_only)
         if any(r.present and s + brake <= far[r.index] for r in frame.regions):
             return Solvability(True, "", float(s), brake)
     return Solvability(False, f"no target region is present in any frame of the approach up to "
                               f"{brake:.1f} m (braking distance) before it", None, brake)
 
 
-def row_fields(scene, camera: CameraSpec, speed_mps: float) -> dict:
+def row_fields(scene, camera: CameraSpec, speed_mps: float, renderer: Renderer | None = None) -> dict:
     """`solvable` and `solvable_reason` for a run's row; a check that fails leaves `solvable` null."""
     try:
-        return check_scene(scene, camera, speed_mps).as_row()
+        return check_scene(scene, camera, speed_mps, renderer=renderer).as_row()
     except Exception as exc:  # noqa: BLE001 - the episode still runs; the row says why there is no answer
         return {"solvable": None, "solvable_reason": f"check failed: {type(exc).__name__}: {exc}"}
 

@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from envs.errors import InputError
+from sim_eval.failures import failed_calls_text
 from sim_eval.report.runs import CLOSED, write_run_info
 
 DEMO_SUITE = Path(__file__).resolve().parent.parent / "suites" / "demo.yaml"
@@ -98,8 +99,7 @@ def format_comparison(summaries: list[tuple[str, dict]]) -> str:
     lines = [head, "-" * len(head)]
     for name, s in summaries:
         label = name + (" [reads GT]" if s.get("reads_ground_truth") else "")
-        e = s.get("errors") or {}
-        failed = f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}"
+        failed = failed_calls_text(s)
         lines.append(f"{label:22s} {s.get('n', 0):>3d} {c(s, 'goal_reach_rate'):>19s} {c(s, 'decline_rate'):>19s} "
                      f"{c(s, 'collision_rate'):>17s} {c(s, 'false_stop_rate'):>17s} "
                      f"{f(s.get('mean_final_distance_m'), 2):>7s} {f(s.get('frame_msIoU')):>11s} "

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from envs.errors import InputError
 from sim_eval import correlate
+from sim_eval.failures import failed_calls_text
 from sim_eval.report import charts
 from sim_eval.report.gallery import (Picture, SampleSource, closed_loop_pictures, failure_frame, gallery_frame,
                                      open_loop_picture, png_uri)
@@ -117,9 +118,7 @@ CL_HEAD = ["run", "n", "goal reach %", "decline %", "collision %", "false stop %
 
 def _failed_calls(s: dict) -> str:
     """Failed policy calls beside the scores (sim_eval.failures): "k/n (class m, ...)"."""
-    e = s.get("errors") or {}
-    by = ", ".join(f"{k} {v}" for k, v in (e.get("errors_by_class") or {}).items())
-    return _e(f"{e.get('failed_calls', 0)}/{e.get('policy_calls', 0)}" + (f" ({by})" if by else ""))
+    return _e(failed_calls_text(s, by_class=True))
 
 
 def _cl_cells(name: str, g: dict, s: dict | None = None) -> list:
