@@ -17,6 +17,7 @@ from sim_eval.closed_loop import LoopConfig
 from sim_eval.dataset import export_dataset
 
 FIXTURE = Path(__file__).parent / "data" / "refactor_fixture.json"
+REPO = str(Path(__file__).resolve().parents[2])     # paths inside the checkout are recorded relative to it
 # keys whose values are clocks, paths, versions or hosts, not results
 VOLATILE = re.compile(r"(^|_)(ms|s|wall|fps|per_min|per_s|time|seconds|started|finished|created|host|hostname|"
                       r"python|platform|version|versions|git|commit|path|out|dir|cwd|argv|command|pid|elapsed|"
@@ -30,6 +31,8 @@ def _stable(obj):
         return {k: _stable(v) for k, v in obj.items() if k in KEEP or not VOLATILE.search(k)}
     if isinstance(obj, list):
         return [_stable(v) for v in obj]
+    if isinstance(obj, str) and obj.startswith(REPO):
+        return "<repo>" + obj[len(REPO):]
     return obj
 
 
