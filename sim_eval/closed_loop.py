@@ -27,6 +27,7 @@ from sim_eval.failures import InvalidPrediction, PolicyTimeout, classify_excepti
 from sim_eval.frame_needs import loop_needs, policy_view
 from sim_eval.metrics.temporal import episode_temporal
 from sim_eval.phase_timing import PhaseClock
+from sim_eval.records import EpisodeRow, FrameRecord
 from sim_eval.rows import OUTCOMES, row_polygons  # noqa: F401 (OUTCOMES: also closed_loop's name)
 from sim_eval.scoring import score
 from sim_eval.solvability import amodal_polygons, row_fields
@@ -105,11 +106,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     """One episode; returns its row (never raises for policy or simulation faults)."""
     clock = PhaseClock()
     etype = scenario_type(spec)
-    row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
-           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth),
-           "stress": list(cfg.stress)}
-    if spec.pair is not None:
-        row["pair"] = {"id": spec.pair.id, "role": spec.pair.role}
+    row = EpisodeRow.start(spec, etype, policy.name, policy.requirements.ground_truth, cfg.stress)
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
     try:
@@ -123,8 +120,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         clock.lap("render")
     except Exception as exc:
         clock.lap("sim")
-        return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
-                "frames": [], **clock.fields()}
+        return row.ended("sim_error", f"{type(exc).__name__}: {exc}", clock.fields()).to_json()
     dt = 1.0 / world.config["policy_frequency"]
     ctrl = GoalController(spec.camera, cfg.controller, dt)
     ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
@@ -132,7 +128,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     stressor = Stressor(cfg.stress, spec.id, spec.camera.fov_deg) if cfg.stress else None
     decoy = decoy_frame_fn(spec) if stressor is not None and stressor.stress.has("shuffled_image") else None
     if stressor is not None and stressor.instruction(spec.instruction) != spec.instruction:
-        row["policy_instruction"] = stressor.instruction(spec.instruction)
+        row.policy_instruction = stressor.instruction(spec.instruction)
     pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
     needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width, pview is not None)
     clock.lap("control")
@@ -190,18 +186,14 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
                                                               or failed))
             policy_ms = clock.lap("policy")
             fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
-            frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
-                           "exist_prob": round(float(pred.exist_prob), 4),
-                           "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
-                           "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
-                           "distance_m": sample.distance_m, "ms": round(policy_ms, 3),
-                           "pred_polygons": row_polygons(pred.polygons), "error": failed})
+            frames.append(FrameRecord.scored(step, frame.frame_type, fields, pred.exist_prob, sample.distance_m,
+                                             policy_ms, row_polygons(pred.polygons), failed))
             if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
-                frames[-1]["server_ms"] = pred.meta["server_ms"]
+                frames[-1].server_ms = pred.meta["server_ms"]
             clock.lap("scoring")
             ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
                          depth=frame.depth)
-            frames[-1]["ctrl"] = ctrl.phase              # the controller's state after this grounding
+            frames[-1].ctrl = ctrl.phase              # the controller's state after this grounding
             if ctrl.state.goal is not None:
                 goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
         action = ctrl.act(ego, speed)
@@ -259,11 +251,10 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
         "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions], "commit_step": commit_step,
     })
-    row["temporal"] = episode_temporal(frames, trajectory, goal_trace, row["regions"], spec.camera, commit_step,
-                                       dt, etype == "no-target").to_dict()
+    row.temporal = episode_temporal([f.to_json() for f in frames], trajectory, goal_trace, row.regions,
+                                    spec.camera, commit_step, dt, etype == "no-target").to_dict()
     clock.lap("scoring")
-    row.update(clock.fields())
-    return row
+    return row.update(clock.fields()).to_json()
 
 
 def _yaw_rate(trajectory: list, dt: float) -> float:

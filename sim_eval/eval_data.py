@@ -6,7 +6,7 @@ from typing import Iterator
 
 import numpy as np
 
-from sim_eval.open_loop import EvalSample
+from sim_eval.eval_sample import EvalSample
 
 
 def item_to_sample(item: dict) -> EvalSample:

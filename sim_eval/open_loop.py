@@ -15,42 +15,25 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation, Policy
+from sim_eval.backends.base import Job, PolicySpec, Worker
+from sim_eval.backends.local import InProcessBackend
+from sim_eval.dataset import InMemorySplit, load_dataset
+from sim_eval.eval_data import item_to_sample, split_row_id
+from sim_eval.eval_sample import EvalSample
 from sim_eval.failures import classify_exception, failed_calls_text, format_errors, meta_error
 from sim_eval.metrics.intervals import fmt_ci
-from sim_eval.runid import describe_policy, open_identity, open_run, policy_identity
-from sim_eval.runlog import RowWriter, write_json
+from sim_eval.records import SampleRow
+from sim_eval.rundir import RunDir
+from sim_eval.runid import open_identity, policy_identity
 from sim_eval.scoring import failed_row, score
 from sim_eval.stress.apply import Stressor, check_open_loop
 from sim_eval.stress.conditions import parse_stress
-from sim_eval.stress.shuffle import with_others
-from sim_eval.summaries import summarize_rows
+from sim_eval.stress.shuffle import other_ref, with_others
+from sim_eval.summaries import summarize_rows  # noqa: F401 (sim_eval.open_loop's name, read by the report)
 
 SUMMARY_KEYS = ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", "T-acc", "confusion",
                 "by_type", "ms_per_sample")
-
-
-@dataclass
-class EvalSample:
-    """What evaluation needs of one benchmark sample."""
-
-    id: str
-    type: str
-    family: str
-    instruction: str
-    rgb: np.ndarray
-    depth: np.ndarray | None
-    road: np.ndarray | None
-    gt_mask: np.ndarray
-    gt_polygons: list[np.ndarray]
-    camera: CameraSpec
-    distance_m: float | None = None
-    gt_amodal_polygons: list[np.ndarray] | None = None   # closed loop: regions in view, occlusion ignored
-
-    @property
-    def gt_exists(self) -> bool:
-        return self.type != "no-target"
 
 
 def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, float, float]:
@@ -108,15 +91,12 @@ def evaluate_sample(policy: Policy, sample: EvalSample, stress: tuple = (), othe
         polys = []
         tb = traceback.format_exc(limit=3)
         fields["traceback"] = tb[-2000:]
-    heard = {"policy_instruction": sample.instruction} if sample.instruction != said else {}
-    return {"id": sample.id, "type": sample.type, "family": sample.family, "instruction": said,
-            "distance_m": sample.distance_m, "ms": ms, "status": status, "error": error, "error_class": error_class,
-            "pred_polygons": polys, "stress": list(stress), **heard, **extra, **fields}
+    return SampleRow.scored(sample, said, ms, status, error, error_class, polys, stress, fields, extra).to_json()
 
 
 def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path, resume: bool = False,
              total: int | None = None, quiet: bool = False, source: dict | None = None, stress=()) -> dict:
-    """Evaluate `policy` on `samples` into `out_dir` (rows, summary.json, run.json).
+    """Evaluate `policy` on `samples` into `out_dir` (rows, summary.json, run.json), in this process.
 
     `source` says where the samples come from ({"split", "n", "seed",
     "resolution"} or {"data": DIR}) for the run identity; the summary covers
@@ -125,27 +105,24 @@ def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path,
     source = source if source is not None else getattr(samples, "source", None)   # eval_data.SampleStream
     st = parse_stress(list(stress))
     check_open_loop(st)
-    stress = st.labels
-    pol = policy_identity(describe_policy(policy))
-    run = open_run(out_dir, open_identity(pol, source, stress), resume, open_run_info(pol, source, total))
-    from tqdm import tqdm
-    done = set(run.done)
-    ids: list[str] = []
-    bar = tqdm(total=total, disable=quiet, desc=f"eval {policy.name}", unit="sample", dynamic_ncols=True)
-    with RowWriter(run.results) as writer:
-        for sample, other in with_others(samples, st.has("shuffled_image")):
-            ids.append(sample.id)
-            if sample.id in done:
-                bar.update(1)
-                continue
-            row = evaluate_sample(policy, sample, stress, other)
-            row["policy"] = policy.name
-            row["reads_ground_truth"] = bool(policy.requirements.ground_truth)
-            writer.write(run.stamp(row))
-            done.add(sample.id)
-            bar.update(1)
-    bar.close()
-    return finish_open(run, ids, policy)
+    tasks = ((s.id, ("sample", s, other)) for s, other in with_others(samples, st.has("shuffled_image")))
+    with InProcessBackend(policy) as backend:
+        return evaluate_samples(backend, SampleJob(None, st.labels), tasks, out_dir, resume, source, total, quiet)
+
+
+def evaluate_samples(backend, job: "SampleJob", tasks: Iterable, out_dir, resume: bool = False,
+                     source: dict | None = None, total: int | None = None, quiet: bool = False,
+                     checkpoint: str | None = None) -> dict:
+    """Tasks `(sample id, sample reference)` run as `job` on `backend` into `out_dir`; the summary
+    of exactly those samples."""
+    backend.start(job)
+    info = backend.info
+    pol = policy_identity(info.get("describe"), info.get("policy"), checkpoint)
+    run = RunDir.open(out_dir, open_identity(pol, source, job.stress), resume, open_run_info(pol, source, total))
+    where = "" if backend.name == "in-process" else f" [{backend.name} x{backend.workers}]"
+    keys = run.run(backend, job, tasks, desc=f"eval {info.get('policy')}{where}", unit="sample", total=total,
+                   quiet=quiet)
+    return run.finish(keys, info)
 
 
 def open_run_info(pol: dict, source: dict | None, total: int | None) -> dict:
@@ -159,14 +136,58 @@ def open_run_info(pol: dict, source: dict | None, total: int | None) -> dict:
     return info
 
 
-def finish_open(run, ids: list, policy: Policy | None = None) -> dict:
-    """summary.json of exactly the run's samples `ids`."""
-    rows = run.rows_for(ids)
-    summary = summarize_rows(rows, policy)
-    if run.rejected:
-        summary["rejected_rows"] = run.rejected
-    write_json(run.out / "summary.json", summary)
-    return summary
+@dataclass
+class SampleJob(Job):
+    """Open-loop samples: payload is a sample reference (see `load_sample`),
+    row = evaluate_sample's plus the policy fields."""
+
+    policy: PolicySpec | None
+    stress: tuple = ()        # stress conditions (sim_eval.stress)
+    count: int = 0            # samples in the run (shuffled_image names the other sample by index)
+    kind = "sample"
+    prefetch = 2
+
+    def run(self, worker: Worker, ref) -> dict:
+        sample = load_sample(ref, worker.cache)
+        other = None
+        if ref[0] == "sample" and len(ref) > 2:       # in-process: the other sample's frame comes along
+            other = ref[2]
+        elif "shuffled_image" in self.stress:
+            oref = other_ref(ref, self.count)
+            other = (lambda: load_sample(oref, worker.cache).rgb) if oref is not None else None
+        row = evaluate_sample(worker.policy, sample, self.stress, other)
+        row["policy"] = worker.policy.name
+        row["reads_ground_truth"] = bool(worker.policy.requirements.ground_truth)
+        return row
+
+    def failure_row(self, key, ref, error: str, info: dict) -> dict:
+        s = load_sample(ref, {})
+        return SampleRow.failed(s, error, failed_row(s.gt_mask, s.gt_exists), self.stress, info.get("policy"),
+                                bool(info.get("reads_ground_truth"))).to_json()
+
+
+def load_sample(ref, cache: dict) -> EvalSample:
+    """An EvalSample from a reference: ("sample", EvalSample[, other]) as is;
+    ("split", split, n, seed, resolution, index) generated (deterministic);
+    ("data", directory, index) read from an exported dataset."""
+    kind = ref[0]
+    if kind == "sample":
+        return ref[1]
+    if kind == "split":
+        _, split, n, seed, resolution, index = ref
+        key = ("split", split, n, seed, resolution)
+        if key not in cache:
+            cache[key] = InMemorySplit(split, n=n, seed=seed, resolution=resolution)
+        sample = item_to_sample(cache[key][index])
+        sample.id = split_row_id(sample.id, seed)      # the row id (as in-process evaluation names it)
+        return sample
+    if kind == "data":
+        _, root, index = ref
+        key = ("data", root)
+        if key not in cache:
+            cache[key] = load_dataset(root)
+        return item_to_sample(cache[key][index])
+    raise ValueError(f"unknown sample reference {kind!r}")
 
 
 def _fmt(v, digits=2) -> str:

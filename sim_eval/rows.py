@@ -1,25 +1,33 @@
 """What a run directory holds, at the bottom of the harness (no imports from the
-loops or the report): the row fields and their checks, the predicted polygons
-as rows store them, and `run.json` (docs/runs.md)."""
+loops or the report): its files, the row record of each kind of run and why a
+row is not usable (sim_eval.records), the predicted polygons as rows store
+them, `run.json`, and the one atomic file write (docs/runs.md)."""
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from envs.safeload import LimitError, safe_json
+from sim_eval.records import (EXISTENCE, OUTCOMES, STATUSES, TYPES, EpisodeRow, RowError,  # noqa: F401 (names of
+                              SampleRow)                                                   # this module before)
 
 SCENARIOS_FILE = "scenarios.yaml"
 RUN_INFO_FILE = "run.json"
 RESULTS_FILE = "results.jsonl"
 CLOSED, OPEN = "closed-loop", "open-loop"
-STATUSES = ("ok", "policy_error", "sim_error")   # row status classes (docs/runs.md)
-TYPES = ("no-target", "single-target", "multi-target")
-EXISTENCE = ("TP", "TN", "FP", "FN")
-OUTCOMES = ("success", "wrong_stop", "missed", "declined", "false_stop", "collision", "offroad", "timeout")
+RECORDS = {CLOSED: EpisodeRow, OPEN: SampleRow}     # the row record of each kind of run
+
+
+def row_problem(row, kind: str) -> str | None:
+    """Why `row` (a results.jsonl object) is not a row of a `kind` run, in one line; None if it is."""
+    try:
+        RECORDS[kind].from_json(row)
+    except RowError as exc:
+        return str(exc)
+    return None
 
 
 def row_polygons(polygons) -> list[list[list[float]]]:
@@ -37,10 +45,17 @@ def row_polygons(polygons) -> list[list[list[float]]]:
     return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write(path, data: str | bytes) -> Path:
+    """Write `path` whole or not at all (a temp file beside it, then a rename): a
+    run killed mid-write leaves the old file, never half a new one."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
+    if isinstance(data, bytes):
+        tmp.write_bytes(data)
+    else:
+        tmp.write_text(data, encoding="utf-8")
     os.replace(tmp, path)
+    return path
 
 
 def write_run_info(out_dir, info: dict) -> Path:
@@ -49,7 +64,7 @@ def write_run_info(out_dir, info: dict) -> Path:
     path = out / RUN_INFO_FILE
     old = read_run_info(out)[0]
     old.update(info)
-    _atomic_write(path, json.dumps(old, indent=2, sort_keys=True, default=str) + "\n")
+    atomic_write(path, json.dumps(old, indent=2, sort_keys=True, default=str) + "\n")
     return path
 
 
@@ -64,53 +79,3 @@ def read_run_info(run_dir) -> tuple[dict, str | None]:
     if not isinstance(info, dict):
         return {}, f"{RUN_INFO_FILE}: not a JSON object; ignored"
     return info, None
-
-
-def _num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _check_closed(row: dict) -> str | None:
-    if row.get("status", "ok") not in STATUSES:
-        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
-    if row.get("status", "ok") == "ok" and row.get("outcome") not in OUTCOMES:
-        return f"outcome {row.get('outcome')!r} is not one of {', '.join(OUTCOMES)}"
-    if row.get("type") not in TYPES:
-        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
-    for key in ("frames", "trajectory", "goal_trace", "regions"):
-        if key in row and not isinstance(row[key], list):
-            return f"'{key}' is not a list"
-    for j, f in enumerate(row.get("frames", [])):
-        if not isinstance(f, dict):
-            return f"frames[{j}] is not an object"
-        for k in ("step", "iou", "intersection", "union"):
-            if not _num(f.get(k)):
-                return f"frames[{j}].{k} is missing or not a number"
-        if f.get("gt_type") not in TYPES:
-            return f"frames[{j}].gt_type {f.get('gt_type')!r} is not one of {', '.join(TYPES)}"
-        if not isinstance(f.get("pred_exists"), bool):
-            return f"frames[{j}].pred_exists is missing or not true/false"
-    for j, p in enumerate(row.get("trajectory", [])):
-        if not (isinstance(p, list) and len(p) >= 3 and all(_num(v) for v in p[:3])):
-            return f"trajectory[{j}] is not [x, y, heading, speed]"
-    for j, g in enumerate(row.get("goal_trace", [])):
-        if not (isinstance(g, list) and len(g) == 3 and all(_num(v) for v in g)):
-            return f"goal_trace[{j}] is not [step, x, y]"
-    for key in ("final_distance_m", "time_to_goal_s", "wall_s", "target_distance_m"):
-        if row.get(key) is not None and not _num(row[key]):
-            return f"'{key}' is not a number"
-    return None
-
-
-def _check_open(row: dict) -> str | None:
-    if row.get("status", "ok") not in STATUSES:
-        return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
-    if row.get("type") not in TYPES:
-        return f"type {row.get('type')!r} is not one of {', '.join(TYPES)}"
-    if row.get("outcome") not in EXISTENCE:
-        return f"outcome {row.get('outcome')!r} is not one of {', '.join(EXISTENCE)}"
-    if not _num(row.get("iou")):
-        return "'iou' is missing or not a number"
-    if "pred_polygons" in row and not isinstance(row["pred_polygons"], list):
-        return "'pred_polygons' is not a list"
-    return None

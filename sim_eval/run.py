@@ -1,76 +1,139 @@
 """`sim-eval run`: closed-loop suites, rows written per episode, resumable.
 
-The summary (docs/closed-loop.md) is computed from the rows only."""
+`run_suite` runs in-process; `run_episodes` runs a suite's episodes on any
+backend (sim_eval.backends) through the one row loop (sim_eval.rundir), so
+rows and summary are the same wherever episodes execute. The summary
+(docs/closed-loop.md) is computed from the rows only."""
 from __future__ import annotations
 
+import concurrent.futures as futures
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-
+from envs.config import from_dict
 from envs.spec import ScenarioSpec
 from policies.base import Policy
-from sim_eval.closed_loop import LoopConfig, run_episode
+from policies.registry import make_policy
+from sim_eval.backends.base import Job, PolicySpec, Worker
+from sim_eval.backends.local import InProcessBackend
+from sim_eval.closed_loop import LoopConfig, run_episode, scenario_type
+from sim_eval.draws import split_label
 from sim_eval.episodes import expand_generate, load_episodes  # noqa: F401 (sim_eval.run's names before the move)
 from sim_eval.failures import format_errors
 from sim_eval.metrics.intervals import fmt_ci
-from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label
-from sim_eval.runlog import RowWriter, write_json
+from sim_eval.records import EpisodeRow
+from sim_eval.rundir import RunDir
+from sim_eval.runid import closed_identity, policy_identity, suite_label
+from sim_eval.suites import suite_path
 from sim_eval.summaries import REACH_BINS, summarize_episodes  # noqa: F401 (also sim_eval.run's names)
+
+
+@dataclass
+class EpisodeJob(Job):
+    """Closed-loop episodes: payload = ScenarioSpec, row = run_episode's.
+
+    `pool`: time policy calls out in a helper thread (workers); without it
+    the episode runner's interval timer does, in the main thread (in-process:
+    torch's CPU kernels run at full speed there). `warmup`: load the
+    JIT-compiled simulator/renderer code at start-up, not in episode 1."""
+
+    policy: PolicySpec | None
+    cfg: Any = None           # LoopConfig
+    warmup: bool = True
+    pool: bool = True
+    kind = "episode"
+    prefetch = 0              # episodes take seconds and vary: no queue behind a long one
+
+    def setup(self, worker: Worker) -> None:
+        self.cfg = self.cfg or LoopConfig()
+        worker.pool = self._pool()
+        if self.warmup:
+            warm_up(self.cfg)
+
+    def _pool(self):
+        return futures.ThreadPoolExecutor(max_workers=1) if self.pool and self.cfg.policy_timeout_s else None
+
+    def run(self, worker: Worker, spec) -> dict:
+        row = run_episode(spec, worker.policy, self.cfg, worker.pool)
+        if row.get("status") == "policy_error" and worker.pool is not None and "did not answer" in str(row.get("error")):
+            worker.pool.shutdown(wait=False)       # a hung call keeps its thread; start afresh
+            worker.pool = self._pool()
+        return row
+
+    def failure_row(self, key, spec, error: str, info: dict) -> dict:
+        return EpisodeRow.failed(spec, scenario_type(spec), "sim_error", error, info.get("policy"),
+                                 bool(info.get("reads_ground_truth")), getattr(self.cfg, "stress", ())).to_json()
+
+
+WARMUP_SCENARIO = {
+    "id": "warmup", "family": "curbside", "seed": 1, "max_steps": 6,
+    "landmarks": [{"id": "a", "category": "car", "color": "red", "side": "right", "s_m": 25}],
+    "instruction": "Park behind the red car on the right.",
+    "targets": [{"relation": "behind", "landmark": "a"}],
+}
+
+
+def warm_up(cfg) -> None:
+    """A few steps of a tiny episode with a trivial policy (never the run's:
+    an API-backed one would be called): numba loads its compiled kernels and
+    the caches fill, so episode timings do not depend on which worker ran first."""
+    try:
+        run_episode(from_dict(ScenarioSpec, WARMUP_SCENARIO), make_policy("oracle"), cfg)
+    except Exception:  # noqa: BLE001 - warming up is an optimisation only
+        pass
+
 
 def run_suite(specs: list[ScenarioSpec], policy: Policy, out_dir: str | Path, resume: bool = False,
               cfg: LoopConfig = LoopConfig(), quiet: bool = False, suite: str | Path | None = None) -> dict:
     """Run `specs` with `policy` into `out_dir` (rows, summary.json, run.json,
-    scenarios.yaml). `suite` (a shipped suite's name or a file) is recorded in
-    the run identity; the summary covers exactly `specs`."""
-    pol = policy_identity(describe_policy(policy))
-    run = open_run(out_dir, closed_identity(pol, cfg, suite_label(suite)), resume,
-                   closed_run_info(pol, specs, suite))
-    out = run.out
-    done = set(run.done)
-    from sim_eval.report.runs import save_scenarios; save_scenarios(out, specs, cfg)  # noqa: E702 (for reports/replay)
-    from tqdm import tqdm
-    import concurrent.futures as futures
-    pool = None   # the episode runner times policy calls out itself (interval timer)
-    io_ms = 0.0
-    bar = tqdm(total=len(specs), disable=quiet, desc=f"run {policy.name}", unit="ep", dynamic_ncols=True,
-               initial=sum(1 for s in {sp.id for sp in specs} if s in done))
-    try:
-        with RowWriter(run.results) as writer:
-            for spec in specs:
-                if spec.id in done:
-                    continue
-                row = run_episode(spec, policy, cfg, pool)
-                writer.write(run.stamp(row))
-                io_ms = writer.write_ms
-                done.add(spec.id)
-                bar.update(1)                  # counts finished episodes
-                if row.get("status") == "policy_error" and pool is not None and "did not answer" in str(row.get("error")):
-                    pool.shutdown(wait=False)          # a hung call keeps its thread; start afresh
-                    pool = futures.ThreadPoolExecutor(max_workers=1)
-                bar.set_postfix_str(f"{row.get('outcome') or row.get('status')}")
-    finally:
-        bar.close()
-        if pool is not None:
-            pool.shutdown(wait=False)
-    return finish_closed(run, [s.id for s in specs], io_ms)
+    scenarios.yaml), in this process. `suite` (a shipped suite's name or a
+    file) is recorded in the run identity; the summary covers exactly `specs`."""
+    with InProcessBackend(policy) as backend:
+        return run_episodes(backend, EpisodeJob(None, cfg, warmup=False, pool=False), specs, out_dir, resume,
+                            quiet=quiet, suite=suite)
+
+
+def run_episodes(backend, job: EpisodeJob, specs: list[ScenarioSpec], out_dir, resume: bool = False,
+                 quiet: bool = False, suite=None, checkpoint: str | None = None) -> dict:
+    """`specs` run as `job` on `backend` into `out_dir`; the summary of exactly `specs`.
+    Several workers take the longest episodes first (the classic LPT rule: the run does not end
+    on one long episode while the others idle); rows are summarised in suite order."""
+    backend.start(job)
+    info = backend.info
+    pol = policy_identity(info.get("describe"), info.get("policy"), checkpoint)
+    run = RunDir.open(out_dir, closed_identity(pol, job.cfg, suite_label(suite)), resume,
+                      closed_run_info(pol, specs, suite))
+    run.write_scenarios(specs, job.cfg)
+    todo = specs if backend.workers == 1 else sorted(specs, key=expected_episode_length, reverse=True)
+    where = "" if backend.name == "in-process" else f" [{backend.name} x{backend.workers}]"
+    run.run(backend, job, ((s.id, s) for s in todo), desc=f"run {info.get('policy')}{where}", unit="ep",
+            total=len(specs), quiet=quiet)
+    return run.finish([s.id for s in specs])
+
+
+def expected_episode_length(spec) -> float:
+    """A guess (metres driven) at how long an episode runs, for scheduling only:
+    a decline drives past every landmark, an arrival stops at its target."""
+    from envs.families import parking
+
+    def x(lm):
+        if lm.s_m is not None:
+            return float(lm.s_m)
+        return parking.X0 + (lm.spot[1] + 0.5) * parking.SPOT_W if lm.spot else 0.0
+    by_id = {lm.id: lm for lm in spec.landmarks}
+    targets = [x(by_id[t.landmark]) for t in spec.targets if t.landmark in by_id]
+    if targets:
+        return min(targets) - float(spec.ego.s_m)
+    return max((x(lm) for lm in spec.landmarks), default=0.0) + 15.0 - float(spec.ego.s_m)
 
 
 def closed_run_info(pol: dict, specs: list, suite) -> dict:
     """run.json fields the report reads, and the run's selection (its episode ids)."""
-    from sim_eval.draws import split_label
-    from sim_eval.suites import suite_path
     name, draws = split_label(None if suite is None else str(suite))
     return {"checkpoint": pol["checkpoint"], "suite": None if suite is None else str(suite_path(name).resolve()),
             "draws": list(draws) or None, "episodes": len(specs), "episode_ids": [s.id for s in specs],
             "command": "run"}
-
-
-def finish_closed(run, ids: list, io_ms: float | None = None) -> dict:
-    """summary.json of exactly the run's episodes `ids`."""
-    summary = summarize_episodes(run.rows_for(ids), io_ms)
-    if run.rejected:
-        summary["rejected_rows"] = run.rejected
-    write_json(run.out / "summary.json", summary)
-    return summary
 
 
 def _f(v, d=1):

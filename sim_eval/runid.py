@@ -8,12 +8,13 @@ Every row carries the identity's hash (`run`). Which episodes or samples a
 run covers (`--episodes N`, `--n N`) is its selection, not its identity: a
 resumed run may ask for more or fewer, and its summary covers exactly those.
 
-`open_run` is what every entry point (CLI, `run_suite`, `evaluate`, the
-parallel backends) calls before any work: it checks `--out`, refuses to
-resume a run with another identity (naming the first field that differs),
-writes run.json, and returns the rows already done. A row is done only if it
-parses into the row schema and carries this run's hash; other lines are
-moved to `results.rejected.jsonl` and their episodes run again.
+`sim_eval.rundir.RunDir.open` is what every run (CLI, `run_suite`,
+`evaluate`, the parallel backends) calls before any work: it checks `--out`,
+refuses to resume a run with another identity (naming the first field that
+differs), writes run.json, and reads back the rows already done. A row is
+done only if it parses into the row record (sim_eval.records) and carries
+this run's hash; other lines are moved to `results.rejected.jsonl` and their
+episodes run again.
 """
 from __future__ import annotations
 
@@ -25,12 +26,10 @@ from pathlib import Path
 
 from envs.safeload import LimitError, safe_json
 from sim_eval.errors import UserError
-from sim_eval.rows import (CLOSED, OPEN, RESULTS_FILE, STATUSES, _check_closed, _check_open, read_run_info,
-                           write_run_info)
-from sim_eval.runlog import truncate_partial_last_line
+from sim_eval.records import ROW_SCHEMA_VERSION
+from sim_eval.rows import CLOSED, OPEN, RESULTS_FILE, STATUSES, atomic_write, row_problem
 from sim_eval.summaries import summarize_episodes, summarize_rows
 
-ROW_SCHEMA_VERSION = 2
 REJECTED_FILE = "results.rejected.jsonl"
 
 
@@ -196,56 +195,6 @@ def precheck_out(out_dir, resume: bool) -> None:
         raise RunError(f"{results} exists; pass --resume to continue it or choose another --out")
 
 
-@dataclass
-class RunState:
-    """An opened run directory: where rows go and what is already done."""
-
-    out: Path
-    results: Path
-    identity: RunIdentity
-    done: dict                      # id -> row (valid rows of this run)
-    rejected: list = field(default_factory=list)   # "line N (id X): why" moved to results.rejected.jsonl
-
-    @property
-    def run_hash(self) -> str:
-        return self.identity.hash
-
-    def stamp(self, row: dict) -> dict:
-        """A row as written: with this run's hash and the row schema version."""
-        if isinstance(row, dict):
-            row["run"] = self.run_hash
-            row["schema"] = ROW_SCHEMA_VERSION
-        return row
-
-    def rows_for(self, ids) -> list[dict]:
-        """The run's rows of exactly these ids (in this order; ids without a row are left out)."""
-        done, _ = scan_rows(self.results, self.identity.kind, self.run_hash, move_bad=False)
-        return [done[i] for i in dict.fromkeys(ids) if i in done]
-
-
-def open_run(out_dir, identity: RunIdentity, resume: bool, info: dict | None = None) -> RunState:
-    """Check `--out` and resume, write run.json, return the done rows (see the module doc)."""
-    out = check_out(out_dir)
-    results = out / RESULTS_FILE
-    has_rows = results.exists() and results.stat().st_size > 0
-    if has_rows and not resume:
-        raise RunError(f"{results} exists; pass --resume to continue it or choose another --out")
-    if has_rows:
-        old, note = read_run_info(out)
-        if not isinstance(old.get("identity"), dict):
-            raise RunError(f"--resume: {out} has rows but {'an unreadable' if note else 'no'} run identity in run.json "
-                           "(written by an older sim-eval?); choose another --out")
-        diff = identity.first_difference(old["identity"])
-        if diff:
-            raise RunError(f"--resume: {out} holds another run: {diff}; choose another --out or the same settings")
-    record = {"identity": identity.as_dict(), "run_hash": identity.hash, "kind": identity.kind,
-              "policy": identity.policy, **(info or {})}
-    write_run_info(out, record)
-    truncate_partial_last_line(results)
-    done, rejected = scan_rows(results, identity.kind, identity.hash, move_bad=True)
-    return RunState(out, results, identity, done, rejected)
-
-
 def check_row(row, kind: str, run_hash: str | None) -> str | None:
     """Why `row` is not a usable row of this run (None: it is)."""
     if not isinstance(row, dict):
@@ -254,7 +203,7 @@ def check_row(row, kind: str, run_hash: str | None) -> str | None:
         return "no id"
     if row.get("status") not in STATUSES:
         return f"status {row.get('status')!r} is not one of {', '.join(STATUSES)}"
-    why = _check_closed(row) if kind == CLOSED else _check_open(row)
+    why = row_problem(row, kind)
     if why:
         return why
     if run_hash is not None and row.get("run") != run_hash:
@@ -302,7 +251,5 @@ def scan_rows(results: Path, kind: str, run_hash: str | None, move_bad: bool = F
     if move_bad and bad:
         with open(results.with_name(REJECTED_FILE), "ab") as fh:
             fh.write(b"".join(b + b"\n" for b in bad))
-        tmp = results.with_name(results.name + ".tmp")
-        tmp.write_bytes(b"".join(k + b"\n" for k in keep))
-        os.replace(tmp, results)
+        atomic_write(results, b"".join(k + b"\n" for k in keep))
     return good, reasons

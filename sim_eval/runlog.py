@@ -8,6 +8,8 @@ import os
 import time
 from pathlib import Path
 
+from sim_eval.rows import atomic_write
+
 
 def _clean(v):
     if isinstance(v, float) and not math.isfinite(v):
@@ -85,7 +87,4 @@ def truncate_partial_last_line(path: Path) -> None:
 
 def write_json(path: Path, obj) -> None:
     """Atomic JSON write (temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_clean(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(_clean(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")

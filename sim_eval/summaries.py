@@ -3,6 +3,8 @@ open-loop runs (summarize_rows). Below the loops and the run directory, so
 that resuming a run can check its rows without importing the loops."""
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from policies.base import Policy
@@ -14,7 +16,7 @@ from sim_eval.metrics.paired import paired_summary
 from sim_eval.metrics.summary_intervals import closed_group_intervals, frame_intervals, merge_intervals, open_intervals
 from sim_eval.metrics.temporal import summarize_temporal
 from sim_eval.phase_timing import PHASES
-from sim_eval.rows import OUTCOMES
+from sim_eval.records import OUTCOMES, frame_samples
 
 REACH_BINS = (("15-30", 0.0, 30.0), ("30-45", 30.0, 45.0), ("45+", 45.0, float("inf")))
 
@@ -51,10 +53,7 @@ def summarize_episodes(rows: list[dict], io_ms: float | None = None) -> dict:
     for r in rows:
         s["status_counts"][r.get("status", "ok")] = s["status_counts"].get(r.get("status", "ok"), 0) + 1
     s["errors"] = error_summary(rows, closed_loop=True)
-    frames = [{"gt_exists": f["gt_type"] != "no-target", "pred_exists": f["pred_exists"], "iou": f["iou"],
-               "intersection": f["intersection"], "union": f["union"], "type": f["gt_type"],
-               "distance_m": f.get("distance_m"), "ms": f.get("ms"), "invalid": f.get("invalid", 0)}
-              for r in rows for f in r.get("frames", [])]
+    frames = frame_samples(rows)
     fs = summarize(frames) if frames else {}
     s["frame_msIoU"] = fs.get("msIoU")
     s["frame_accuracy"] = fs.get("accuracy")
@@ -90,15 +89,19 @@ def summarize_episodes(rows: list[dict], io_ms: float | None = None) -> dict:
     return s
 
 
-def summarize_rows(rows: list[dict], policy: Policy | None = None) -> dict:
-    """summary.json content, computed from rows only."""
+def summarize_rows(rows: list[dict], policy: Policy | Mapping | None = None) -> dict:
+    """summary.json of an open-loop run, from its rows only; `policy` (a Policy, or a backend's
+    info with "policy" and "reads_ground_truth") names the policy, else the rows do."""
     summary = merge_intervals(summarize(rows), open_intervals(rows))   # *_ci: 95% intervals
     counts: dict[str, int] = {}
     for r in rows:
         counts[r.get("status", "ok")] = counts.get(r.get("status", "ok"), 0) + 1
     summary["status_counts"] = counts
     summary["errors"] = error_summary(rows, closed_loop=False)
-    if policy is not None:
+    if isinstance(policy, Mapping) and policy.get("policy") is not None:
+        summary["policy"] = policy["policy"]
+        summary["reads_ground_truth"] = bool(policy.get("reads_ground_truth"))
+    elif policy is not None:
         summary["policy"] = policy.name
         summary["reads_ground_truth"] = bool(policy.requirements.ground_truth)
     elif rows:

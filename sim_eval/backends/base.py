@@ -10,8 +10,9 @@ seed) -- so which worker runs a task, and when, does not change any row.
 A worker is created once per process (local) or actor (Ray) from a job: the
 job names the policy (`PolicySpec`: registry name, checkpoint, options), never
 a policy object, so each worker builds its policy once and tasks never carry
-it. A backend streams `(key, row)` back as tasks finish; the driver is the
-single writer (see sim_eval.backends.parallel).
+it (in-process, the worker may be given the caller's policy object). A
+backend streams `(key, row)` back as tasks finish; the driver is the single
+writer (sim_eval.rundir.RunDir.run).
 
 Faults: a Python exception inside a task is a bug or bad input, as it would be
 in-process: the run stops with a one-line error (rows so far are kept; resume
@@ -132,7 +133,9 @@ def limit_threads() -> None:
 # ---------------------------------------------------------------------------
 
 class Job:
-    """A kind of task. Subclasses: EpisodeJob, SampleJob, DatasetJob."""
+    """A kind of task. Subclasses: EpisodeJob (sim_eval.run), SampleJob
+    (sim_eval.open_loop), DatasetJob; each defined with the run it serves, so
+    that backends import no loop."""
 
     kind = "job"
     prefetch = 0              # tasks queued on a worker beyond the running one
@@ -148,130 +151,6 @@ class Job:
     def failure_row(self, key, payload, error: str, info: dict) -> dict | None:
         """The row of a task whose workers kept dying; None: the run must stop."""
         return None
-
-
-def _timing_zero() -> dict:
-    return {"sim_ms": 0.0, "render_ms": 0.0, "policy_ms": 0.0, "control_ms": 0.0, "scoring_ms": 0.0, "wall_s": 0.0}
-
-
-@dataclass
-class EpisodeJob(Job):
-    """Closed-loop episodes: payload = ScenarioSpec, row = run_episode's."""
-
-    policy: PolicySpec
-    cfg: Any = None           # LoopConfig
-    warmup: bool = True       # load the JIT-compiled simulator/renderer code at start-up, not in episode 1
-    kind = "episode"
-    prefetch = 0              # episodes take seconds and vary: no queue behind a long one
-
-    def setup(self, worker: "Worker") -> None:
-        from sim_eval.closed_loop import LoopConfig
-        self.cfg = self.cfg or LoopConfig()
-        worker.pool = self._pool()
-        if self.warmup:
-            warm_up(self.cfg)
-
-    def _pool(self):
-        import concurrent.futures as futures
-        return futures.ThreadPoolExecutor(max_workers=1) if self.cfg.policy_timeout_s else None
-
-    def run(self, worker: "Worker", spec) -> dict:
-        from sim_eval.closed_loop import run_episode
-        row = run_episode(spec, worker.policy, self.cfg, worker.pool)
-        if row.get("status") == "policy_error" and worker.pool is not None and "did not answer" in str(row.get("error")):
-            worker.pool.shutdown(wait=False)       # a hung call keeps its thread; start afresh (as run_suite does)
-            worker.pool = self._pool()
-        return row
-
-    def failure_row(self, key, spec, error: str, info: dict) -> dict:
-        from sim_eval.closed_loop import scenario_type
-        return {"id": spec.id, "family": spec.family, "type": scenario_type(spec), "instruction": spec.instruction,
-                "seed": spec.seed, "policy": info.get("policy"),
-                "reads_ground_truth": bool(info.get("reads_ground_truth")), "status": "sim_error", "error": error,
-                "outcome": None, "frames": [], "stress": list(getattr(self.cfg, "stress", ()) or ()), **_timing_zero()}
-
-
-@dataclass
-class SampleJob(Job):
-    """Open-loop samples: payload is a sample reference (see `load_sample`),
-    row = evaluate_sample's plus the policy fields, as `evaluate` writes."""
-
-    policy: PolicySpec
-    stress: tuple = ()        # stress conditions (sim_eval.stress), as evaluate applies them
-    count: int = 0            # samples in the run (shuffled_image names the other sample by index)
-    kind = "sample"
-    prefetch = 2
-
-    def run(self, worker: "Worker", ref) -> dict:
-        from sim_eval.open_loop import evaluate_sample
-        sample = load_sample(ref, worker.cache)
-        other = None
-        if "shuffled_image" in self.stress:
-            from sim_eval.stress.shuffle import other_ref
-            oref = other_ref(ref, self.count)
-            other = (lambda: load_sample(oref, worker.cache).rgb) if oref is not None else None
-        row = evaluate_sample(worker.policy, sample, self.stress, other)
-        row["policy"] = worker.policy.name
-        row["reads_ground_truth"] = bool(worker.policy.requirements.ground_truth)
-        return row
-
-    def failure_row(self, key, ref, error: str, info: dict) -> dict:
-        from sim_eval.scoring import failed_row
-        s = load_sample(ref, {})
-        return {"id": s.id, "type": s.type, "family": s.family, "instruction": s.instruction,
-                "distance_m": s.distance_m, "ms": None, "status": "sim_error", "error": error, "pred_polygons": [],
-                **failed_row(s.gt_mask, s.gt_exists), "policy": info.get("policy"),
-                "reads_ground_truth": bool(info.get("reads_ground_truth")), "stress": list(self.stress)}
-
-
-WARMUP_SCENARIO = {
-    "id": "warmup", "family": "curbside", "seed": 1, "max_steps": 6,
-    "landmarks": [{"id": "a", "category": "car", "color": "red", "side": "right", "s_m": 25}],
-    "instruction": "Park behind the red car on the right.",
-    "targets": [{"relation": "behind", "landmark": "a"}],
-}
-
-
-def warm_up(cfg) -> None:
-    """A few steps of a tiny episode with a trivial policy (never the run's:
-    an API-backed one would be called): numba loads its compiled kernels and
-    the caches fill, so episode timings do not depend on which worker ran first."""
-    from envs.config import from_dict
-    from envs.spec import ScenarioSpec
-    from policies.registry import make_policy
-    from sim_eval.closed_loop import run_episode
-    try:
-        run_episode(from_dict(ScenarioSpec, WARMUP_SCENARIO), make_policy("oracle"), cfg)
-    except Exception:  # noqa: BLE001 - warming up is an optimisation only
-        pass
-
-
-def load_sample(ref, cache: dict):
-    """An EvalSample from a reference: ("sample", EvalSample) as is;
-    ("split", split, n, seed, resolution, index) generated (deterministic);
-    ("data", directory, index) read from an exported dataset."""
-    from sim_eval.eval_data import item_to_sample
-    kind = ref[0]
-    if kind == "sample":
-        return ref[1]
-    if kind == "split":
-        _, split, n, seed, resolution, index = ref
-        from sim_eval.dataset import InMemorySplit
-        from sim_eval.eval_data import split_row_id
-        key = ("split", split, n, seed, resolution)
-        if key not in cache:
-            cache[key] = InMemorySplit(split, n=n, seed=seed, resolution=resolution)
-        sample = item_to_sample(cache[key][index])
-        sample.id = split_row_id(sample.id, seed)      # the row id (as in-process evaluation names it)
-        return sample
-    if kind == "data":
-        _, root, index = ref
-        from sim_eval.dataset import load_dataset
-        key = ("data", root)
-        if key not in cache:
-            cache[key] = load_dataset(root)
-        return item_to_sample(cache[key][index])
-    raise ValueError(f"unknown sample reference {kind!r}")
 
 
 @dataclass
@@ -308,14 +187,15 @@ class DatasetJob(Job):
 class Worker:
     """One per process or actor: builds the job's policy once, runs tasks."""
 
-    def __init__(self, job: Job, single_thread: bool = True):
+    def __init__(self, job: Job, single_thread: bool = True, policy=None):
+        """`policy`: an already built (and health-checked) policy object, in-process only."""
         if single_thread:
             limit_threads()
         self.job = job
         self.cache: dict = {}
         self.pool = None
-        self.policy = None
-        if job.policy is not None:
+        self.policy = policy
+        if policy is None and job.policy is not None:
             self.policy = job.policy.build()
             getattr(self.policy, "health_check", lambda: None)()
         job.setup(self)

@@ -28,23 +28,27 @@ MAX_START_FAILURES = 3        # processes dying before they are ready, per run
 
 
 class InProcessBackend:
-    """Runs every task in the calling process (one Worker, built once)."""
+    """Runs every task in the calling process (one Worker, built once): what
+    `run_suite` and `evaluate` run on. `policy`: the caller's policy object
+    (else the job's PolicySpec is built). A task that raises is a bug or bad
+    input, raised as it is (with its traceback)."""
 
     name = "in-process"
     workers = 1
     shared_filesystem = True
 
-    def __init__(self):
+    def __init__(self, policy=None):
+        self.policy = policy
         self._job = None
         self._worker = None
         self.startup_s = 0.0
         self.info: dict = {}
 
     def start(self, job: Job) -> float:
-        if self._job != job:
+        if self._job != job or self._worker is None:
             self.close()
             t = time.perf_counter()
-            self._worker = Worker(job, single_thread=False)     # the caller's process: leave its threads alone
+            self._worker = Worker(job, single_thread=False, policy=self.policy)   # the caller's threads stay
             self._job, self.info = job, dict(self._worker.info)
             self.startup_s = time.perf_counter() - t
         return self.startup_s
@@ -54,11 +58,7 @@ class InProcessBackend:
         queue = TaskQueue(tasks)
         while (task := queue.pop()) is not None:
             key, payload = task
-            try:
-                row = self._worker.run(payload)
-            except Exception as exc:
-                raise BackendError(f"task {key!r}: {one_line(exc)}") from exc
-            yield key, row
+            yield key, self._worker.run(payload)
 
     def close(self) -> None:
         if self._worker is not None:

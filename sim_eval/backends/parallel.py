@@ -1,12 +1,13 @@
 """Runs on a backend: `run_parallel` (closed-loop suites), `evaluate_parallel`
 (open-loop samples), `export_dataset_parallel` (GRiN-Sim export).
 
-The driver is the only writer: rows arrive in completion order and are
-appended to results.jsonl as they come (flushed and fsynced), each key once;
-keys already in the file are not even dispatched (`resume`), so a driver that
-was killed resumes where its file stops. The summary is computed from the
-rows put back in task order, so it is the same whatever the backend, the
-number of workers and the order of completion (timing fields aside).
+Runs go through the one row loop (sim_eval.rundir.RunDir.run): the driver
+is the only writer, rows are appended to results.jsonl as they come
+(flushed and fsynced), each key once; keys already in the file are not even
+dispatched (`resume`), so a driver that was killed resumes where its file
+stops. The summary is computed from the rows put back in task order, so it
+is the same whatever the backend, the number of workers and the order of
+completion (timing fields aside).
 """
 from __future__ import annotations
 
@@ -16,8 +17,7 @@ from pathlib import Path
 from typing import Iterable
 
 from envs.errors import InputError
-from sim_eval.backends.base import (DEFAULT_RETRIES, Backend, BackendError, DatasetJob, EpisodeJob, Job, PolicySpec,
-                                    SampleJob)
+from sim_eval.backends.base import DEFAULT_RETRIES, Backend, BackendError, DatasetJob, PolicySpec
 
 BACKENDS = ("local", "ray")
 
@@ -90,46 +90,9 @@ class _Use:
             self.backend.close()
 
 
-def _drive(backend: Backend, job: Job, tasks: Iterable, results: Path, done: set, bar, stamp=None) -> None:
-    """The single writer: one row per key, in completion order (`stamp`: the
-    run's RunState.stamp, which adds the run hash)."""
-    from sim_eval.runlog import RowWriter
-    with RowWriter(results) as writer:
-        for key, row in backend.map_unordered(job, tasks):
-            if key in done:
-                continue
-            writer.write(stamp(row) if stamp else row)
-            done.add(key)
-            bar.update(1)
-            if isinstance(row, dict):
-                bar.set_postfix_str(str(row.get("outcome") or row.get("status")))
-
-
-def _policy_identity(be, spec: PolicySpec) -> dict:
-    """The run identity's policy fields, from how the workers' policy describes itself."""
-    from sim_eval.runid import policy_identity
-    return policy_identity(be.info.get("describe"), be.info.get("policy", spec.name), spec.checkpoint)
-
-
 # ---------------------------------------------------------------------------
 # closed loop
 # ---------------------------------------------------------------------------
-
-def expected_episode_length(spec) -> float:
-    """A guess (metres driven) at how long an episode runs, for scheduling only:
-    a decline drives past every landmark, an arrival stops at its target."""
-    from envs.families import parking
-
-    def x(lm):
-        if lm.s_m is not None:
-            return float(lm.s_m)
-        return parking.X0 + (lm.spot[1] + 0.5) * parking.SPOT_W if lm.spot else 0.0
-    by_id = {lm.id: lm for lm in spec.landmarks}
-    targets = [x(by_id[t.landmark]) for t in spec.targets if t.landmark in by_id]
-    if targets:
-        return min(targets) - float(spec.ego.s_m)
-    return max((x(lm) for lm in spec.landmarks), default=0.0) + 15.0 - float(spec.ego.s_m)
-
 
 def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | Backend = "local",
                  workers: int | None = None, resume: bool = False, cfg=None, quiet: bool = False,
@@ -141,8 +104,8 @@ def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | 
     each worker builds it once. `backend` "local" with one worker is the
     in-process `run_suite` itself."""
     from sim_eval.closed_loop import LoopConfig
-    from sim_eval.run import closed_run_info, finish_closed, run_suite
-    from sim_eval.runid import closed_identity, open_run, precheck_out, suite_label
+    from sim_eval.run import EpisodeJob, run_episodes, run_suite
+    from sim_eval.runid import precheck_out
     cfg = cfg or LoopConfig()
     spec = policy_spec(policy, checkpoint, options)
     spec.check()
@@ -151,28 +114,9 @@ def run_parallel(specs: list, policy: PolicySpec | str, out_dir, backend: str | 
     if isinstance(backend, str):
         check_backend(backend, workers, address)
     precheck_out(out_dir, resume)
-    job = EpisodeJob(spec, cfg)
-    from tqdm import tqdm
     with _Use(backend, workers, address, retries) as be:
-        be.start(job)
-        pol = _policy_identity(be, spec)
-        run = open_run(out_dir, closed_identity(pol, cfg, suite_label(suite)), resume,
-                       closed_run_info(pol, specs, suite))
-        done = set(run.done)
-        from sim_eval.report.runs import save_scenarios
-        save_scenarios(run.out, specs, cfg)
-        # longest first (the classic LPT rule): the run does not end on one long episode while the other
-        # workers idle. Rows are put back in suite order at the end, so the order never shows.
-        todo = sorted((s for s in specs if s.id not in done), key=expected_episode_length, reverse=True)
-        tasks = ((s.id, s) for s in todo)
-        bar = tqdm(total=len(specs), initial=sum(1 for s in specs if s.id in done), disable=quiet,
-                   desc=f"run {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="ep",
-                   dynamic_ncols=True)
-        try:
-            _drive(be, job, tasks, run.results, done, bar, run.stamp)
-        finally:
-            bar.close()
-    return finish_closed(run, [s.id for s in specs])
+        return run_episodes(be, EpisodeJob(spec, cfg), specs, out_dir, resume, quiet=quiet, suite=suite,
+                            checkpoint=spec.checkpoint)
 
 
 # ---------------------------------------------------------------------------
@@ -216,8 +160,8 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
     st = parse_stress(list(stress))
     check_open_loop(st)
     stress = st.labels
-    from sim_eval.open_loop import evaluate, finish_open, open_run_info
-    from sim_eval.runid import check_seed, open_identity, open_run, precheck_out
+    from sim_eval.open_loop import SampleJob, evaluate, evaluate_samples
+    from sim_eval.runid import check_seed, precheck_out
     check_seed(seed)
     spec = policy_spec(policy, checkpoint, options)
     spec.check()
@@ -234,20 +178,8 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
         keys, tasks, count = sample_tasks(data, split, n, seed, resolution, ship=not be.shared_filesystem)
         if "shuffled_image" in stress and not be.shared_filesystem and data is not None:
             raise BackendError("--stress shuffled_image: needs workers that read --data from a shared disk")
-        job = SampleJob(spec, stress, count)
-        be.start(job)
-        pol = _policy_identity(be, spec)
-        run = open_run(out_dir, open_identity(pol, source, stress), resume, open_run_info(pol, source, count))
-        done = set(run.done)
-        from tqdm import tqdm
-        bar = tqdm(total=count, initial=sum(1 for k in keys if k in done), disable=quiet,
-                   desc=f"eval {be.info.get('policy', spec.name)} [{be.name} x{be.workers}]", unit="sample",
-                   dynamic_ncols=True)
-        try:
-            _drive(be, job, ((k, p) for k, p in tasks if k not in done), run.results, done, bar, run.stamp)
-        finally:
-            bar.close()
-    return finish_open(run, keys)
+        return evaluate_samples(be, SampleJob(spec, stress, count), tasks, out_dir, resume, source, count, quiet,
+                                checkpoint=spec.checkpoint)
 
 
 # ---------------------------------------------------------------------------

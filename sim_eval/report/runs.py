@@ -24,50 +24,12 @@ from envs.errors import InputError
 from envs.safeload import LimitError, safe_json, safe_yaml
 from sim_eval.episodes import load_episodes
 from sim_eval.rows import (CLOSED, EXISTENCE, OPEN, RESULTS_FILE, RUN_INFO_FILE, SCENARIOS_FILE,  # noqa: F401
-                           STATUSES, TYPES, _atomic_write, _check_closed, _check_open, _num, read_run_info,
-                           row_polygons, write_run_info)
+                           STATUSES, TYPES, read_run_info, row_polygons, row_problem, write_run_info)
+from sim_eval.rundir import plain_spec as _plain, save_scenarios  # noqa: F401 (written by the run; names of this module)
 from sim_eval.summaries import summarize_episodes, summarize_rows
 
 
-# --------------------------------------------------------------- writing
-
-def _plain(obj):
-    from envs.config import to_dict
-    d = to_dict(obj)
-
-    def strip(v):
-        if isinstance(v, dict):
-            return {k: strip(x) for k, x in v.items() if x is not None}
-        if isinstance(v, list):
-            return [strip(x) for x in v]
-        return v
-    return strip(d)
-
-
-def save_scenarios(out_dir, specs, cfg=None) -> Path:
-    """Write `scenarios.yaml` (a valid scenario file) with the episodes as they
-    run: `cfg`'s camera override (a LoopConfig) is applied. Episodes already
-    in the file and not in `specs` are kept (a resumed run with other -n)."""
-    import yaml
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    w, h = (getattr(cfg, "camera_width", None), getattr(cfg, "camera_height", None)) if cfg else (None, None)
-    if w and h:
-        specs = [replace(s, camera=replace(s.camera, width=w, height=h)) for s in specs]
-    new = [_plain(s) for s in specs]
-    ids = {d["id"] for d in new}
-    path = out / SCENARIOS_FILE
-    old = []
-    if path.exists():
-        try:
-            old = [d for d in (safe_yaml(path.read_text()) or {}).get("scenarios", [])
-                   if isinstance(d, dict) and d.get("id") not in ids]
-        except (yaml.YAMLError, AttributeError, OSError, LimitError):
-            old = []
-    header = "# The episodes of this run as they ran (written by sim-eval; used to re-render frames for reports).\n"
-    _atomic_write(path, header + yaml.safe_dump({"scenarios": old + new}, sort_keys=False, width=120))
-    return path
-
+# --------------------------------------------------------------- scenarios.yaml
 
 def load_scenarios(run_dir) -> tuple[dict, list[str]]:
     """{id: ScenarioSpec} from the run's scenarios.yaml, and problems."""
@@ -192,14 +154,13 @@ def load_run(run_dir) -> RunData:
             continue
         parsed.append((i, row))
     kind = info.get("kind") if info.get("kind") in (CLOSED, OPEN) else _guess_kind([r for _, r in parsed])
-    check = _check_closed if kind == CLOSED else _check_open
     rows, seen = [], {}
     for i, row in parsed:
         rid = row["id"]
         if rid in seen:
             skipped.append(f"line {i} (id {rid}): repeats the id of line {seen[rid]}; the first is kept")
             continue
-        why = check(row)
+        why = row_problem(row, kind)
         if why is None:
             try:                                   # the summary must be computable from the row
                 _summarize(kind, [row])

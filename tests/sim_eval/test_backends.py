@@ -16,13 +16,14 @@ from sim_eval.backends import (BackendError, EpisodeJob, PolicySpec, check_backe
                                export_dataset_parallel, run_parallel)
 from sim_eval.backends.base import Attempts, TaskQueue
 from sim_eval.backends.local import InProcessBackend, ProcessBackend
-from sim_eval.backends.parallel import _drive
 from sim_eval.backends.testing import arm, crashes
 from sim_eval.cli import main
 from sim_eval.closed_loop import LoopConfig
 from sim_eval.open_loop import evaluate
 from sim_eval.eval_data import eval_samples
 from sim_eval.run import load_episodes, run_suite
+from sim_eval.rundir import RunDir
+from sim_eval.runid import RunIdentity
 from sim_eval.runlog import read_rows
 from sim_eval.suites import suite_path
 
@@ -212,11 +213,12 @@ class Duplicating:
 
 
 def test_the_driver_writes_each_key_once(tmp_path):
-    import tqdm
-    done = {"a"}
-    _drive(Duplicating(), None, [("b", 0), ("c", 0)], tmp_path / "r.jsonl", done, tqdm.tqdm(disable=True))
-    rows = read_rows(tmp_path / "r.jsonl")[0]
+    run = RunDir.open(tmp_path, RunIdentity("open-loop", "dup"), resume=False)
+    run.done["a"] = {"id": "a"}
+    keys = run.run(Duplicating(), None, [("a", 0), ("b", 0), ("c", 0)], desc="dup", unit="x", quiet=True)
+    rows = read_rows(tmp_path / "results.jsonl")[0]
     assert [(r["id"], r["n"]) for r in rows] == [("b", 1), ("c", 1)]
+    assert keys == ["a", "b", "c"] and all(r["run"] == run.run_hash for r in rows)
     q = TaskQueue([("x", 1), ("y", 2), ("x", 3)])
     assert [q.pop(), q.pop(), q.pop()] == [("x", 1), ("y", 2), None]
 
