@@ -210,6 +210,96 @@ def test_resume_summarises_exactly_the_episodes_asked_for(smoke, tmp_path, capsy
     assert sum(json.loads(capsys.readouterr().out)["confusion"].values()) == 2
 
 
+KILL_AT = 3        # the run is killed while writing its third row
+
+
+def _killed_mid_row(out, kind: str) -> None:
+    """Run in a subprocess that writes half of row KILL_AT (flushed to disk) and is SIGKILLed there."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    marker = out.parent / f"{out.name}.half-written"
+    code = f"""
+import os, time
+from sim_eval.runlog import RowWriter
+real = RowWriter.write
+def write(self, row):
+    self.n = getattr(self, "n", 0) + 1
+    if self.n < {KILL_AT}:
+        return real(self, row)
+    import json
+    line = json.dumps(row, sort_keys=True)
+    self._fh.write(line[: len(line) // 2]); self._fh.flush(); os.fsync(self._fh.fileno())
+    open({str(marker)!r}, "w").close()
+    time.sleep(600)
+RowWriter.write = write
+from policies.registry import make_policy
+if {kind!r} == "closed":
+    from sim_eval.closed_loop import LoopConfig
+    from sim_eval.run import load_episodes, run_suite
+    from sim_eval.suites import suite_path
+    run_suite(load_episodes(suite_path("smoke"), 4), make_policy("oracle"), {str(out)!r},
+              cfg=LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=5.0), quiet=True, suite="smoke")
+else:
+    from sim_eval.eval_data import eval_samples
+    from sim_eval.open_loop import evaluate
+    samples, total = eval_samples(split="test", n=5, seed=0, resolution="320x180")
+    evaluate(make_policy("oracle"), samples, {str(out)!r}, total=total, quiet=True,
+             source=dict(split="test", n=5, seed=0, resolution="320x180"))
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not marker.exists():
+            assert proc.poll() is None, "the run ended before it could be killed"
+            assert time.monotonic() < deadline, "row 3 was not reached within 300 s"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _untimed(rows):
+    timing = {"wall_s", "sim_ms", "render_ms", "policy_ms", "control_ms", "scoring_ms", "ms"}
+    out = []
+    for r in rows:
+        r = {k: v for k, v in r.items() if k not in timing}
+        if "frames" in r:
+            r["frames"] = [{k: v for k, v in f.items() if k != "ms"} for f in r["frames"]]
+        out.append(r)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["closed", "open"])
+def test_a_run_killed_mid_row_resumes_to_the_uninterrupted_rows(kind, tmp_path):
+    out = tmp_path / "killed"
+    _killed_mid_row(out, kind)
+    data = (out / "results.jsonl").read_bytes()
+    whole = data[:data.rfind(b"\n") + 1].decode().splitlines()
+    assert len(whole) == KILL_AT - 1 and not data.endswith(b"\n")      # two rows, then half of the third
+    policy = make_policy("oracle")
+    if kind == "closed":
+        specs = load_episodes(suite_path("smoke"), 4)
+        s = run_suite(specs, policy, out, cfg=CFG, quiet=True, suite="smoke", resume=True)
+        ref = run_suite(specs, policy, tmp_path / "ref", cfg=CFG, quiet=True, suite="smoke")
+    else:
+        kw = dict(split="test", n=5, seed=0, resolution="320x180")
+        s = evaluate(policy, eval_samples(**kw)[0], out, total=5, quiet=True, source=kw, resume=True)
+        ref = evaluate(policy, eval_samples(**kw)[0], tmp_path / "ref", total=5, quiet=True, source=kw)
+    rows = rows_of(out)
+    assert (out / "results.jsonl").read_text().splitlines()[:KILL_AT - 1] == whole   # kept, not redone
+    assert [r["id"] for r in rows] == [r["id"] for r in rows_of(tmp_path / "ref")]    # none lost or repeated
+    assert _untimed(rows) == _untimed(rows_of(tmp_path / "ref"))
+    assert not (out / REJECTED_FILE).exists() and "rejected_rows" not in s
+    assert s["n" if kind == "closed" else "confusion"] == ref["n" if kind == "closed" else "confusion"]
+
+
 # ---------------------------------------------------------------- 4./5. values checked up front
 
 @pytest.mark.parametrize("args, needle", [
