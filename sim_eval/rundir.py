@@ -21,7 +21,7 @@ from envs.config import to_dict
 from envs.safeload import LimitError, safe_yaml
 from sim_eval.rows import CLOSED, RESULTS_FILE, SCENARIOS_FILE, atomic_write, read_run_info, write_run_info
 from sim_eval.records import ROW_SCHEMA_VERSION
-from sim_eval.runid import RunError, RunIdentity, check_out, scan_rows
+from sim_eval.runid import RunError, RunIdentity, precheck_out, scan_rows
 from sim_eval.runlog import RowWriter, truncate_partial_last_line, write_json
 from sim_eval.summaries import summarize_episodes, summarize_rows
 
@@ -50,12 +50,9 @@ class RunDir:
     def open(cls, out_dir, identity: RunIdentity, resume: bool, info: dict | None = None) -> "RunDir":
         """Check `--out` and resume (a directory with rows needs `resume` and the same identity), write
         run.json (the identity and `info`), and read back the rows already done."""
-        out = check_out(out_dir)
+        out = precheck_out(out_dir, resume)
         results = out / RESULTS_FILE
-        has_rows = results.exists() and results.stat().st_size > 0
-        if has_rows and not resume:
-            raise RunError(f"{results} exists; pass --resume to continue it or choose another --out")
-        if has_rows:
+        if results.exists() and results.stat().st_size > 0:
             old, note = read_run_info(out)
             if not isinstance(old.get("identity"), dict):
                 raise RunError(f"--resume: {out} has rows but {'an unreadable' if note else 'no'} run identity in "

@@ -24,10 +24,10 @@ import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from envs.safeload import LimitError, safe_json
 from sim_eval.errors import UserError
 from sim_eval.records import ROW_SCHEMA_VERSION
 from sim_eval.rows import CLOSED, OPEN, RESULTS_FILE, STATUSES, atomic_write, row_problem
+from sim_eval.runlog import parse_lines
 from sim_eval.summaries import summarize_episodes, summarize_rows
 
 REJECTED_FILE = "results.rejected.jsonl"
@@ -187,12 +187,14 @@ def check_out(out_dir) -> Path:
     return out
 
 
-def precheck_out(out_dir, resume: bool) -> None:
-    """The cheap part of `open_run`, before workers start: `--out` usable, rows there only with --resume."""
+def precheck_out(out_dir, resume: bool) -> Path:
+    """The cheap part of opening a run (sim_eval.rundir), also before workers start: `--out` usable,
+    rows there only with --resume."""
     out = check_out(out_dir)
     results = out / RESULTS_FILE
     if results.exists() and results.stat().st_size > 0 and not resume:
         raise RunError(f"{results} exists; pass --resume to continue it or choose another --out")
+    return out
 
 
 def check_row(row, kind: str, run_hash: str | None) -> str | None:
@@ -227,18 +229,8 @@ def scan_rows(results: Path, kind: str, run_hash: str | None, move_bad: bool = F
         return {}, []
     good: dict = {}
     keep, bad, reasons = [], [], []
-    for i, raw in enumerate(results.read_bytes().split(b"\n"), 1):
-        if not raw.strip():
-            continue
-        try:
-            row = safe_json(raw.decode("utf-8"))
-            why = check_row(row, kind, run_hash)
-        except UnicodeDecodeError:
-            row, why = None, "not UTF-8 text"
-        except LimitError as exc:
-            row, why = None, f"refused: {exc}"
-        except json.JSONDecodeError as exc:
-            row, why = None, f"not JSON ({exc.msg})"
+    for i, raw, row, why in parse_lines(results.read_bytes()):
+        why = why or check_row(row, kind, run_hash)
         if why is None and row["id"] in good:
             why = "repeats an id of an earlier line"
         if why is not None:

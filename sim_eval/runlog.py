@@ -1,5 +1,5 @@
-"""Run directories: `results.jsonl` rows written as they complete (one writer,
-flushed per row), read back tolerantly for resume and reports."""
+"""`results.jsonl`: rows written as they complete (one writer, flushed and
+fsynced per row), and read back tolerantly for resume, reports and tools."""
 from __future__ import annotations
 
 import json
@@ -7,7 +7,9 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import Iterator
 
+from envs.safeload import LimitError, safe_json
 from sim_eval.rows import atomic_write
 
 
@@ -71,6 +73,25 @@ def read_rows(path: Path) -> tuple[list[dict], list[str]]:
                 continue
             rows.append(row)
     return rows, problems
+
+
+def parse_lines(data: bytes) -> Iterator[tuple[int, bytes, object, str | None]]:
+    """Each non-blank line of a results.jsonl as (line number, raw bytes, parsed object or None, why it
+    does not parse or None): the one parser of rows read back (resume, reports). Depth- and
+    size-limited (envs.safeload)."""
+    lines = data.split(b"\n")
+    for i, raw in enumerate(lines, 1):
+        if not raw.strip():
+            continue
+        try:
+            yield i, raw, safe_json(raw.decode("utf-8")), None
+        except UnicodeDecodeError:
+            yield i, raw, None, "not UTF-8 text"
+        except LimitError as exc:
+            yield i, raw, None, f"refused ({exc})"
+        except json.JSONDecodeError as exc:
+            last = i == len(lines) or (i == len(lines) - 1 and not lines[-1])
+            yield i, raw, None, f"not JSON ({exc.msg}){' - cut off mid-write?' if last else ''}"
 
 
 def truncate_partial_last_line(path: Path) -> None:

@@ -16,15 +16,15 @@ reason, and the report is built from the rest.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from envs.errors import InputError
-from envs.safeload import LimitError, safe_json, safe_yaml
+from envs.safeload import LimitError, safe_yaml
 from sim_eval.episodes import load_episodes
 from sim_eval.rows import (CLOSED, EXISTENCE, OPEN, RESULTS_FILE, RUN_INFO_FILE, SCENARIOS_FILE,  # noqa: F401
                            STATUSES, TYPES, read_run_info, row_polygons, row_problem, write_run_info)
+from sim_eval.runlog import parse_lines
 from sim_eval.rundir import plain_spec as _plain, save_scenarios  # noqa: F401 (written by the run; names of this module)
 from sim_eval.summaries import summarize_episodes, summarize_rows
 
@@ -128,23 +128,12 @@ def load_run(run_dir) -> RunData:
     notes = [note] if note else []
     parsed, skipped = [], []
     try:
-        lines = results.read_bytes().split(b"\n")
+        data = results.read_bytes()
     except OSError as exc:
         raise InputError(f"{results}: cannot read ({exc})") from None
-    for i, raw in enumerate(lines, 1):
-        if not raw.strip():
-            continue
-        try:
-            row = safe_json(raw.decode("utf-8"))
-        except UnicodeDecodeError:
-            skipped.append(f"line {i}: not UTF-8 text")
-            continue
-        except LimitError as exc:
-            skipped.append(f"line {i}: refused ({exc})")
-            continue
-        except json.JSONDecodeError as exc:
-            last = i == len(lines) or (i == len(lines) - 1 and not lines[-1])
-            skipped.append(f"line {i}: not JSON ({exc.msg}){' - cut off mid-write?' if last else ''}")
+    for i, _, row, why in parse_lines(data):
+        if why is not None:
+            skipped.append(f"line {i}: {why}")
             continue
         if not isinstance(row, dict):
             skipped.append(f"line {i}: not a JSON object")
