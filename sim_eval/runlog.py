@@ -53,25 +53,18 @@ class RowWriter:
 
 
 def read_rows(path: Path) -> tuple[list[dict], list[str]]:
-    """Rows of a results.jsonl and a list of problems (line number and why)."""
+    """Rows of a results.jsonl (objects with an id, unchecked) and a list of problems (line number and why)."""
     rows, problems = [], []
     path = Path(path)
     if not path.exists():
         return rows, problems
-    with open(path, encoding="utf-8") as fh:
-        for i, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as exc:
-                problems.append(f"line {i}: not JSON ({exc.msg})")
-                continue
-            if not isinstance(row, dict) or "id" not in row:
-                problems.append(f"line {i}: not a row (no id)")
-                continue
-            rows.append(row)
+    for i, _, row, why in parse_lines(path.read_bytes()):
+        if why is None and not (isinstance(row, dict) and "id" in row):
+            why = "not a row (no id)"
+        if why is not None:
+            problems.append(f"line {i}: {why}")
+            continue
+        rows.append(row)
     return rows, problems
 
 
