@@ -1,5 +1,5 @@
-"""Run directories: `results.jsonl` rows written as they complete (one writer,
-flushed per row), read back tolerantly for resume and reports."""
+"""`results.jsonl`: rows written as they complete (one writer, flushed and
+fsynced per row), and read back tolerantly for resume, reports and tools."""
 from __future__ import annotations
 
 import json
@@ -7,6 +7,10 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import Iterator
+
+from envs.safeload import LimitError, safe_json
+from sim_eval.rows import atomic_write
 
 
 def _clean(v):
@@ -49,26 +53,38 @@ class RowWriter:
 
 
 def read_rows(path: Path) -> tuple[list[dict], list[str]]:
-    """Rows of a results.jsonl and a list of problems (line number and why)."""
+    """Rows of a results.jsonl (objects with an id, unchecked) and a list of problems (line number and why)."""
     rows, problems = [], []
     path = Path(path)
     if not path.exists():
         return rows, problems
-    with open(path, encoding="utf-8") as fh:
-        for i, line in enumerate(fh, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as exc:
-                problems.append(f"line {i}: not JSON ({exc.msg})")
-                continue
-            if not isinstance(row, dict) or "id" not in row:
-                problems.append(f"line {i}: not a row (no id)")
-                continue
-            rows.append(row)
+    for i, _, row, why in parse_lines(path.read_bytes()):
+        if why is None and not (isinstance(row, dict) and "id" in row):
+            why = "not a row (no id)"
+        if why is not None:
+            problems.append(f"line {i}: {why}")
+            continue
+        rows.append(row)
     return rows, problems
+
+
+def parse_lines(data: bytes) -> Iterator[tuple[int, bytes, object, str | None]]:
+    """Each non-blank line of a results.jsonl as (line number, raw bytes, parsed object or None, why it
+    does not parse or None): the one parser of rows read back (resume, reports). Depth- and
+    size-limited (envs.safeload)."""
+    lines = data.split(b"\n")
+    for i, raw in enumerate(lines, 1):
+        if not raw.strip():
+            continue
+        try:
+            yield i, raw, safe_json(raw.decode("utf-8")), None
+        except UnicodeDecodeError:
+            yield i, raw, None, "not UTF-8 text"
+        except LimitError as exc:
+            yield i, raw, None, f"refused ({exc})"
+        except json.JSONDecodeError as exc:
+            last = i == len(lines) or (i == len(lines) - 1 and not lines[-1])
+            yield i, raw, None, f"not JSON ({exc.msg}){' - cut off mid-write?' if last else ''}"
 
 
 def truncate_partial_last_line(path: Path) -> None:
@@ -85,7 +101,4 @@ def truncate_partial_last_line(path: Path) -> None:
 
 def write_json(path: Path, obj) -> None:
     """Atomic JSON write (temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_clean(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(_clean(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
