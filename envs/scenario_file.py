@@ -10,7 +10,10 @@ with a one-line `ConfigError`:
 
 Every scripted scenario is laid out once at load time by its family's
 `build_scene`, so off-road, overlapping, occupied and dangling targets are
-caught here too.
+caught here too. `load_episodes` is the one loader of a file's episodes:
+its scripted scenarios, then its `generate:` blocks expanded
+(envs.generate.expand_generate); `scenario_file_text` writes episodes back in
+the same format.
 """
 from __future__ import annotations
 
@@ -23,10 +26,11 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-from envs.config import ConfigError, at, from_dict
+from envs.config import ConfigError, at, from_dict, to_dict
 from envs.families import FAMILY_MODULES, family_module
+from envs.generate import expand_generate
 from envs.safeload import LimitedLoader, LimitError, check_yaml_events, check_yaml_nodes, safe_json
-from envs.spec import GenerateSpec, ScenarioSpec
+from envs.spec import CameraSpec, GenerateSpec, ScenarioSpec, TrafficSpec
 
 TOP_LEVEL_KEYS = ("scenarios", "generate")
 MAX_INSTRUCTION_CHARS = 500
@@ -299,3 +303,41 @@ def validate_files(paths: Iterable[str | os.PathLike]) -> list[str]:
         except ConfigError as exc:
             errors.append(_one_line(str(exc)))
     return errors
+
+
+def load_episodes(path: str | os.PathLike, episodes: int | None = None) -> list[ScenarioSpec]:
+    """Every episode of a scenario file (scripted, then generated; only the
+    first `episodes` when given); the file is rejected whole if invalid."""
+    sf = load_scenario_file(path)
+    specs = list(sf.scenarios)[:episodes]
+    for i, block in enumerate(sf.generate):
+        if episodes is not None and len(specs) >= episodes:
+            break
+        specs += expand_generate(block, i, None if episodes is None else episodes - len(specs))
+    return specs
+
+
+# ------------------------------------------------------------------ writing
+
+def plain_scenario(spec: ScenarioSpec) -> dict:
+    """`spec` as a scenario file entry: defaults left out (camera fields, no
+    traffic, a clear day, no pair, unset landmark fields)."""
+    d = to_dict(spec)
+    if d.get("pair") is None:
+        d.pop("pair", None)
+    d["camera"] = {k: v for k, v in d["camera"].items() if v != getattr(CameraSpec(), k)}
+    if not d["camera"]:
+        del d["camera"]
+    if d["traffic"] == to_dict(TrafficSpec()):
+        del d["traffic"]
+    for lm in d["landmarks"]:
+        for k in [k for k, v in lm.items() if v is None]:
+            del lm[k]
+    if d.get("appearance") is None:
+        d.pop("appearance", None)
+    return d
+
+
+def scenario_file_text(specs: Iterable[ScenarioSpec], header: str = "") -> str:
+    """A YAML scenario file holding `specs` as scripted scenarios, after `header` (comment lines)."""
+    return header + yaml.safe_dump({"scenarios": [plain_scenario(s) for s in specs]}, sort_keys=False, width=120)

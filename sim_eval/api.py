@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 from envs.errors import InputError
+from envs.scenario_file import load_episodes
 from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.registry import make_policy
@@ -31,7 +32,7 @@ def _policy(policy: Policy | str, checkpoint: str | None = None, options: dict |
 def load_suite(suite: str | Path, episodes: int | None = None) -> list[ScenarioSpec]:
     """The episodes of a shipped suite (`smoke`, `core`, ...) or a scenario file; a bad file is rejected whole."""
     from sim_eval.suites import suite_path
-    return closed_loop_run.load_episodes(suite_path(str(suite)), episodes)
+    return load_episodes(suite_path(str(suite)), episodes)
 
 
 def run_suite(suite: str | Path | Sequence[ScenarioSpec], policy: Policy | str, out: str | Path, *,

@@ -13,11 +13,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from envs.draws import DEV_DRAW, draw_of
+from envs.scenario_file import load_episodes
 from sim_eval.errors import UserError
-from sim_eval.suites import DEV_DRAW, SUITES, TEST_DRAWS, build_suite, suite_path
+from sim_eval.suites import SUITES, TEST_DRAWS, build_suite, suite_path
 
 MAX_DRAW = 10**9
-_DRAW_ID = re.compile(r"-d(\d+)-\d{3}(?:-|$)")
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,6 @@ def parse_suite(text: str, draws: str | None = None) -> SuiteRef:
 def load_suite(ref: SuiteRef, episodes: int | None = None) -> list:
     """The episodes of `ref`; with several draws, the first `episodes` of each draw, draw after draw.
     Draw 0 is read from the shipped file (the same episodes as build_suite(name, 0))."""
-    from sim_eval.episodes import load_episodes
     if ref.is_file or ref.draws == (DEV_DRAW,):
         return load_episodes(suite_path(ref.name), episodes)
     specs = []
@@ -87,12 +87,6 @@ def load_suite(ref: SuiteRef, episodes: int | None = None) -> list:
         specs += (load_episodes(suite_path(ref.name), episodes) if d == DEV_DRAW
                   else build_suite(ref.name, d, limit=episodes))
     return specs
-
-
-def draw_of(episode_id: str) -> int:
-    """The draw an episode id comes from (`core-d7-003` -> 7; ids without one: 0)."""
-    m = _DRAW_ID.search(str(episode_id))
-    return int(m.group(1)) if m else DEV_DRAW
 
 
 def split_label(label: str | None) -> tuple[str | None, tuple[int, ...]]:

@@ -9,7 +9,7 @@ from pathlib import Path
 from envs.spec import ScenarioSpec
 from policies.base import Policy
 from sim_eval.closed_loop import LoopConfig, run_episode
-from sim_eval.episodes import expand_generate, load_episodes  # noqa: F401 (sim_eval.run's names before the move)
+from envs.scenario_file import load_episodes  # noqa: F401 (sim_eval.run.load_episodes, the name callers use)
 from sim_eval.failures import format_errors
 from sim_eval.metrics.intervals import fmt_ci
 from sim_eval.runid import closed_identity, describe_policy, open_run, policy_identity, suite_label

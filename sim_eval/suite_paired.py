@@ -20,7 +20,8 @@ from envs.instructions import Descriptor, matching_landmarks, render_instruction
 from envs.layout import random_layout
 from envs.spec import PairSpec, ScenarioSpec
 from envs.vocab import COLORS
-from sim_eval.suites import CAMERA, EGO, _region_distance, _relations, _valid_targets, write_suites
+from envs.generate import CAMERA, EGO, region_distance, shuffled_relations, valid_targets
+from sim_eval.suites import write_suites
 
 NAME = "paired"
 SCENES = 24
@@ -34,7 +35,7 @@ def _side(lm, family: str) -> str:
 
 def _reachable(spec: ScenarioSpec, relation: str) -> bool:
     lo = 25.0 if spec.family == "parking" and relation != "next_to" else DIST_RANGE[0]
-    return lo <= _region_distance(spec) <= DIST_RANGE[1]
+    return lo <= region_distance(spec) <= DIST_RANGE[1]
 
 
 def paired_scene(family: str, rng, sid: str, seed: int) -> list[ScenarioSpec] | None:
@@ -56,8 +57,8 @@ def paired_scene(family: str, rng, sid: str, seed: int) -> list[ScenarioSpec] | 
     base = ScenarioSpec(id=sid, family=family, seed=seed, camera=CAMERA, ego=EGO, landmarks=tuple(lms),
                         instruction="x", max_steps=150)
     rels = []
-    for rel in _relations(family, rng):
-        tg = _valid_targets(base, [lm.id], rel)
+    for rel in shuffled_relations(rng):
+        tg = valid_targets(base, [lm.id], rel)
         if tg is not None and _reachable(replace(base, targets=tuple(tg)), rel):
             rels.append((rel, tg))
         if len(rels) == 2:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from envs.errors import InputError
 from envs.safeload import LimitError, safe_json, safe_yaml
-from sim_eval.episodes import load_episodes
+from envs.scenario_file import load_episodes
 from sim_eval.rows import (CLOSED, EXISTENCE, OPEN, RESULTS_FILE, RUN_INFO_FILE, SCENARIOS_FILE,  # noqa: F401
                            STATUSES, TYPES, _atomic_write, _check_closed, _check_open, _num, read_run_info,
                            row_polygons, write_run_info)

@@ -12,14 +12,14 @@ from envs.families import family_module
 from envs.render import Renderer
 from envs.spec import ScenarioSpec
 from sim_eval.stress.corruptions import seed_of
-from sim_eval.suites import _draw, target_episode
+from envs.generate import draw_spec, target_episode
 
 
 def decoy_spec(spec: ScenarioSpec) -> ScenarioSpec:
     """Another episode of the same family, deterministic in `spec.id`."""
     seed = seed_of(spec.id, "shuffled_image")
     rng = np.random.default_rng(seed)
-    other = _draw(lambda: target_episode(spec.family, rng, False, f"{spec.id}-decoy", int(seed % 100_000)), rng)
+    other = draw_spec(lambda: target_episode(spec.family, rng, False, f"{spec.id}-decoy", int(seed % 100_000)))
     return replace(other, camera=spec.camera)
 
 

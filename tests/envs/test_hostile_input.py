@@ -67,7 +67,7 @@ def test_huge_generate_count_is_one_line_and_large_ones_expand_lazily(tmp_path):
     with pytest.raises(ConfigError, match=f"count: 50000 is out of range; allowed: 1 to {MAX_GENERATE_COUNT}"):
         load_scenario_file(f)
     f.write_text(f"generate: {{family: curbside, count: {MAX_GENERATE_COUNT}, seed: 1}}\n")
-    from sim_eval.run import load_episodes
+    from envs.scenario_file import load_episodes
     t = time.perf_counter()
     specs = load_episodes(f, 2)
     assert len(specs) == 2 and time.perf_counter() - t < 1.0

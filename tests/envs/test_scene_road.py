@@ -2,8 +2,8 @@
 import numpy as np
 
 from envs.families import family_module
+from envs.scenario_file import load_episodes
 from envs.scene import _inside_convex
-from sim_eval.run import load_episodes
 
 
 def test_is_road_matches_the_python_test():
