@@ -32,6 +32,7 @@ import hashlib
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -391,10 +392,179 @@ def _check_store(cfg: GennavConfig, store: Store) -> None:
                          f"!= config {m.n_slots}/{m.n_vertices}")
 
 
+@dataclass
+class _Texts:
+    """The embedded instructions of a run: rows of `train` for each training
+    sample (`train_idx`) and its re-wordings (`augmented`, [sample, variant],
+    None without text augmentation); rows of `val` for each validation sample."""
+
+    train: TextTable
+    val: TextTable
+    train_idx: np.ndarray
+    val_idx: np.ndarray
+    augmented: np.ndarray | None
+
+    def train_batch(self, idx: np.ndarray, rng: np.random.Generator, share: float) -> dict:
+        """Text inputs of training samples `idx`: each one's re-wording with probability `share`."""
+        tids = self.train_idx[idx]
+        if self.augmented is not None:
+            use = rng.random(len(idx)) < share
+            pick = self.augmented[idx, rng.integers(self.augmented.shape[1], size=len(idx))]
+            tids = np.where(use, pick, tids)
+        return self.train.batch(tids)
+
+
+def _add_augmented_texts(train_store: Store, n_train: int, tc, tcache: TextCache, items: list,
+                         log) -> tuple[list, np.ndarray]:
+    """`items` followed by the embedded re-wordings of the first `n_train`
+    instructions, and each sample's re-wordings as rows of the result."""
+    variants = augment_texts(train_store, n_train, tc.text_variants, tc.seed)
+    uniq = sorted({t for vs in variants for t in vs})
+    log(f"text augmentation: {len(uniq)} re-worded instructions")
+    pos = {t: len(items) + j for j, t in enumerate(uniq)}
+    return items + tcache.get_many(uniq), np.asarray([[pos[t] for t in vs] for vs in variants])
+
+
+def _init_weights(model: Gennav, cfg: GennavConfig, init_from: str | Path, log) -> None:
+    """Fine-tuning: start from a trained checkpoint of the same architecture."""
+    from policies.gennav.checkpoint import load_checkpoint
+    init, _, _ = load_checkpoint(init_from, expect=cfg)
+    model.load_state_dict(init.state_dict(), strict=True)
+    log(f"initialised from {init_from}")
+
+
+def _frozen_features(model: Gennav, cfg: GennavConfig, train_store: Store, val_store: Store, cache_dir: Path,
+                     progress: bool, limit_train: int | None) -> tuple[dict | None, dict | None]:
+    """Cached backbone maps of the training (in RAM) and validation stores; None for a trained backbone."""
+    if not model.frozen_backbone():
+        return None, None
+    feats_tr = cached_features(model, cfg, train_store, cache_dir, progress=progress, n=limit_train)
+    feats_va = cached_features(model, cfg, val_store, cache_dir, progress=progress)
+    if feats_tr:   # load into RAM: memmap gathers are slow
+        feats_tr = {k: np.asarray(v) for k, v in feats_tr.items()}
+    return feats_tr, feats_va
+
+
+class _InMemory:
+    """A store whose arrays a training epoch reads are held in RAM (the rest read through)."""
+
+    def __init__(self, store: Store, keys):
+        self.meta, self.root, self.n = store.meta, store.root, store.n
+        self._store = store
+        self._arrays = {k: np.asarray(store[k]) for k in keys}
+
+    def __getitem__(self, k):
+        return self._arrays[k] if k in self._arrays else self._store[k]
+
+
+def _in_memory(store: Store, frozen: bool) -> _InMemory:
+    """The arrays a batch reads: targets, and the inputs the backbone features do not replace."""
+    inputs = ("depth", "road") if frozen else ("image", "patches", "depth", "road")
+    return _InMemory(store, ("type", "verts", "n_targets") + inputs)
+
+
+@dataclass
+class _Run:
+    """Everything a training epoch uses."""
+
+    cfg: GennavConfig
+    model: Gennav
+    data: _InMemory
+    texts: _Texts
+    feats: dict | None
+    params: list
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+    n_train: int
+    per_epoch: int
+    steps_per_epoch: int
+
+
+def _optimizer(model: Gennav, tc, steps_per_epoch: int):
+    """The trainable parameters, AdamW over them and the learning-rate schedule (lr_factor)."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, steps_per_epoch, tc))
+    return params, opt, sched
+
+
+def _resume(run: _Run, last: Path, log) -> tuple[int, float, list]:
+    """Load the full state saved after the last epoch: (next epoch, best val msIoU, history)."""
+    blob = read_checkpoint(last, weights_only=False)
+    if blob.get("config") != config_to_dict(run.cfg):
+        raise InputError(f"{last}: was trained with another config; remove it or use the same --config")
+    run.model.load_state_dict(blob["full_state"], strict=True)
+    run.opt.load_state_dict(blob["optimizer"])
+    run.sched.load_state_dict(blob["scheduler"])
+    start_epoch = blob["epoch"] + 1
+    log(f"resumed from {last} at epoch {start_epoch}")
+    return start_epoch, blob["best"], blob["history"]
+
+
+def _train_epoch(run: _Run, epoch: int, best: float, progress: bool, out: Path, last: Path) -> float:
+    """One epoch over a seeded permutation of the training samples; returns the smoothed loss."""
+    from tqdm import tqdm
+    cfg, tc = run.cfg, run.cfg.train
+    run.model.train()
+    rng = np.random.default_rng([tc.seed, epoch])
+    perm = rng.permutation(run.n_train)[:run.per_epoch]
+    text_rng = np.random.default_rng([tc.seed, epoch, 29])
+    bar = tqdm(range(run.steps_per_epoch), disable=not progress, desc=f"epoch {epoch + 1}/{tc.epochs}",
+               unit="batch", dynamic_ncols=True, leave=False)
+    smoothed = 0.0
+    for bi in bar:
+        idx = perm[bi * tc.batch_size:(bi + 1) * tc.batch_size]
+        b = _raw_batch(cfg, run.data, idx, run.feats, rng)
+        b.update(run.texts.train_batch(idx, text_rng, tc.text_augment))
+        tgt = _targets(cfg, run.data, idx)
+        loss, _ = gennav_loss(run.model(b), tgt, cfg.model, tc)
+        if not torch.isfinite(loss):
+            raise TrainingError(f"loss is {loss.item()} at epoch {epoch + 1} batch {bi + 1}: training stopped; "
+                                f"the last good checkpoints are kept ({out}, {last})")
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(run.params, tc.grad_clip)
+        run.opt.step()
+        run.sched.step()
+        smoothed = 0.9 * smoothed + 0.1 * loss.item() if bi else loss.item()
+        bar.set_postfix(loss=f"{smoothed:.3f}", val_msIoU=f"{best:.1f}" if best >= 0 else "-")
+    bar.close()
+    return smoothed
+
+
+def _validate_and_keep_best(run: _Run, val_store: Store, feats_va: dict | None, rec: dict, best: float, out: Path,
+                            meta: dict | None) -> float:
+    """Validate into `rec`; write the checkpoint to `out` if it beats `best`; returns the new best."""
+    rec["val"] = v = validate(run.model, run.cfg, val_store, run.texts.val, run.texts.val_idx, feats_va)
+    if v["msIoU"] <= best:
+        return best
+    save_checkpoint(out, run.model, run.cfg, {**(meta or {}), "epoch": rec["epoch"], "val": v,
+                                              "train_minutes": rec["minutes"], "n_train": run.n_train})
+    rec["saved"] = True
+    return v["msIoU"]
+
+
+def _log_epoch(rec: dict, best: float, epochs: int, progress: bool, log) -> None:
+    log(json.dumps({k: (v if k != "val" else {"msIoU": v["msIoU"], "accuracy": v["accuracy"]})
+                    for k, v in rec.items()}))
+    if progress:
+        from tqdm import tqdm
+        vs = f" val msIoU {rec['val']['msIoU']:.2f} acc {rec['val']['accuracy']:.2f}" if "val" in rec else ""
+        tqdm.write(f"epoch {rec['epoch']}/{epochs} loss {rec['loss']:.4f}{vs} (best {best:.2f})")
+
+
+def _save_last(run: _Run, last: Path, epoch: int, best: float, history: list) -> None:
+    """The full state after `epoch` (weights, optimizer, schedule, best, history), for resume=True."""
+    save_checkpoint(last, run.model, run.cfg, {"epoch": epoch + 1},
+                    extra={"full_state": run.model.state_dict(), "optimizer": run.opt.state_dict(),
+                           "scheduler": run.sched.state_dict(), "epoch": epoch, "best": best, "history": history})
+
+
 def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Path, resume: bool = False,
           cache_dir: str | Path | None = None, progress: bool = True, log=None, meta: dict | None = None,
           limit_train: int | None = None, epoch_samples: int | None = None,
           init_from: str | Path | None = None) -> dict:
+    """Train GENNAV (module docstring); returns the best validation msIoU, the history and the time taken."""
     tc = cfg.train
     out = Path(out)
     last = out.with_name(out.name + ".last")
@@ -405,8 +575,8 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     torch.manual_seed(tc.seed)
     np.random.seed(tc.seed)
     log = log or (lambda s: None)
-    t_start = time.time()
 
+    # data and feature preparation
     enc = make_text_encoder(cfg.model.text)
     tcache = TextCache(enc, cache_dir / f"text-{enc.key()}.pt")
     tr_idx, tr_items = embed_store_texts(train_store, tcache)
@@ -415,113 +585,33 @@ def train(cfg: GennavConfig, train_store: Store, val_store: Store, out: str | Pa
     model = build_model(cfg, train_store, tr_items, list(tr_idx))   # text statistics: the instructions as given
     aug_idx = None
     if tc.text_augment > 0:
-        variants = augment_texts(train_store, n_train, tc.text_variants, tc.seed)
-        uniq = sorted({t for vs in variants for t in vs})
-        log(f"text augmentation: {len(uniq)} re-worded instructions")
-        base_n = len(tr_items)
-        tr_items = tr_items + tcache.get_many(uniq)
-        pos = {t: base_n + j for j, t in enumerate(uniq)}
-        aug_idx = np.asarray([[pos[t] for t in vs] for vs in variants])
+        tr_items, aug_idx = _add_augmented_texts(train_store, n_train, tc, tcache, tr_items, log)
     tcache.save()
-    tr_text = TextTable(tr_items, cfg.model.text.max_tokens)
-    va_text = TextTable(va_items, cfg.model.text.max_tokens)
-    tr_idx, va_idx = np.asarray(tr_idx), np.asarray(va_idx)
-    if init_from is not None:   # fine-tune: start from a trained checkpoint of the same architecture
-        from policies.gennav.checkpoint import load_checkpoint
-        init, icfg, _ = load_checkpoint(init_from, expect=cfg)
-        model.load_state_dict(init.state_dict(), strict=True)
-        log(f"initialised from {init_from}")
-    feats_tr = feats_va = None
-    if model.frozen_backbone():
-        feats_tr = cached_features(model, cfg, train_store, cache_dir, progress=progress, n=limit_train)
-        feats_va = cached_features(model, cfg, val_store, cache_dir, progress=progress)
-        if feats_tr:   # load into RAM: memmap gathers are slow
-            feats_tr = {k: np.asarray(v) for k, v in feats_tr.items()}
+    texts = _Texts(TextTable(tr_items, cfg.model.text.max_tokens), TextTable(va_items, cfg.model.text.max_tokens),
+                   np.asarray(tr_idx), np.asarray(va_idx), aug_idx)
+    if init_from is not None:
+        _init_weights(model, cfg, init_from, log)
+    feats_tr, feats_va = _frozen_features(model, cfg, train_store, val_store, cache_dir, progress, limit_train)
+
+    # training
     t_start = time.time()   # the time budget counts training, not data/feature preparation
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
     per_epoch = min(n_train, epoch_samples or n_train)
     spe = max(1, per_epoch // tc.batch_size)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, spe, tc))
-    start_epoch, best, history = 0, -1.0, []
-    if resume and last.exists():
-        blob = read_checkpoint(last, weights_only=False)
-        if blob.get("config") != config_to_dict(cfg):
-            raise InputError(f"{last}: was trained with another config; remove it or use the same --config")
-        model.load_state_dict(blob["full_state"], strict=True)
-        opt.load_state_dict(blob["optimizer"])
-        sched.load_state_dict(blob["scheduler"])
-        start_epoch, best, history = blob["epoch"] + 1, blob["best"], blob["history"]
-        log(f"resumed from {last} at epoch {start_epoch}")
-    from tqdm import tqdm
-    store_arrays = {k: np.asarray(train_store[k]) for k in ("type", "verts", "n_targets")}
-    if not model.frozen_backbone():
-        for k in ("image", "patches", "depth", "road"):
-            store_arrays[k] = np.asarray(train_store[k])
-    else:
-        for k in ("depth", "road"):
-            store_arrays[k] = np.asarray(train_store[k])
-
-    class _Mem:  # the store's arrays in RAM
-        meta = train_store.meta
-        root = train_store.root
-        n = train_store.n
-
-        def __getitem__(self, k):
-            return store_arrays[k] if k in store_arrays else train_store[k]
-    mem = _Mem()
-    epoch = start_epoch
+    params, opt, sched = _optimizer(model, tc, spe)
+    run = _Run(cfg, model, _in_memory(train_store, model.frozen_backbone()), texts, feats_tr, params, opt, sched,
+               n_train, per_epoch, spe)
+    start_epoch, best, history = _resume(run, last, log) if resume and last.exists() else (0, -1.0, [])
     stopped = None
     for epoch in range(start_epoch, tc.epochs):
-        model.train()
-        rng = np.random.default_rng([tc.seed, epoch])
-        perm = rng.permutation(n_train)[:per_epoch]
-        text_rng = np.random.default_rng([tc.seed, epoch, 29])
-        bar = tqdm(range(spe), disable=not progress, desc=f"epoch {epoch + 1}/{tc.epochs}", unit="batch",
-                   dynamic_ncols=True, leave=False)
-        run = 0.0
-        for bi in bar:
-            idx = perm[bi * tc.batch_size:(bi + 1) * tc.batch_size]
-            b = _raw_batch(cfg, mem, idx, feats_tr, rng)
-            tids = tr_idx[idx]
-            if aug_idx is not None:
-                use = text_rng.random(len(idx)) < tc.text_augment
-                pick = aug_idx[idx, text_rng.integers(aug_idx.shape[1], size=len(idx))]
-                tids = np.where(use, pick, tids)
-            b.update(tr_text.batch(tids))
-            tgt = _targets(cfg, mem, idx)
-            o = model(b)
-            loss, parts = gennav_loss(o, tgt, cfg.model, tc)
-            if not torch.isfinite(loss):
-                raise TrainingError(f"loss is {loss.item()} at epoch {epoch + 1} batch {bi + 1}: training stopped; "
-                                    f"the last good checkpoints are kept ({out}, {last})")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-            opt.step()
-            sched.step()
-            run = 0.9 * run + 0.1 * loss.item() if bi else loss.item()
-            bar.set_postfix(loss=f"{run:.3f}", val_msIoU=f"{best:.1f}" if best >= 0 else "-")
-        bar.close()
-        rec = {"epoch": epoch + 1, "loss": run, "lr": sched.get_last_lr()[0], "minutes": (time.time() - t_start) / 60}
-        over_time = tc.max_minutes is not None and (time.time() - t_start) / 60 > tc.max_minutes
+        loss = _train_epoch(run, epoch, best, progress, out, last)
+        minutes = (time.time() - t_start) / 60
+        rec = {"epoch": epoch + 1, "loss": loss, "lr": sched.get_last_lr()[0], "minutes": minutes}
+        over_time = tc.max_minutes is not None and minutes > tc.max_minutes
         if (epoch + 1) % tc.val_every == 0 or epoch + 1 == tc.epochs or over_time:
-            v = validate(model, cfg, val_store, va_text, va_idx, feats_va)
-            rec["val"] = v
-            if v["msIoU"] > best:
-                best = v["msIoU"]
-                save_checkpoint(out, model, cfg, {**(meta or {}), "epoch": epoch + 1, "val": v,
-                                                  "train_minutes": rec["minutes"], "n_train": n_train})
-                rec["saved"] = True
+            best = _validate_and_keep_best(run, val_store, feats_va, rec, best, out, meta)
         history.append(rec)
-        log(json.dumps({k: (v if k != "val" else {"msIoU": v["msIoU"], "accuracy": v["accuracy"]})
-                        for k, v in rec.items()}))
-        if progress:
-            vs = f" val msIoU {rec['val']['msIoU']:.2f} acc {rec['val']['accuracy']:.2f}" if "val" in rec else ""
-            tqdm.write(f"epoch {epoch + 1}/{tc.epochs} loss {run:.4f}{vs} (best {best:.2f})")
-        save_checkpoint(last, model, cfg, {"epoch": epoch + 1},
-                        extra={"full_state": model.state_dict(), "optimizer": opt.state_dict(),
-                               "scheduler": sched.state_dict(), "epoch": epoch, "best": best, "history": history})
+        _log_epoch(rec, best, tc.epochs, progress, log)
+        _save_last(run, last, epoch, best, history)
         if over_time:
             stopped = f"max_minutes {tc.max_minutes} reached after epoch {epoch + 1}"
             break
