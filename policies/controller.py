@@ -43,6 +43,20 @@ MAX_BY_SUFFIX = (("_mps2", 10.0), ("_mps", 40.0), ("_m2", 10_000.0), ("_m", 1000
 MAX_BY_NAME = {"min_weight": 1.0, "miss_penalty": 100.0, "decay": 1.0}
 MAX_OTHER = 1e6
 
+# fixed parts of the controller (not tuned per run, hence not in ControllerConfig)
+DEFAULT_EXIST_PROB = (0.01, 0.99)  # a sighting's existence probability when the policy gives none (no / yes)
+SPAN_RANGE_M = 35.0          # a region's across-road span is measured only this close (farther: too coarse)
+AHEAD_M = 1.0                # a hypothesis counts as ahead once this far in front of the car
+ARC_LEAD_IN_M = 3.0          # the straight between the swing across the aisle and the quarter arc into a bay
+ARC_POINTS = 20              # points along the quarter arc
+BAY_RUN_OUT_M = 6.0          # the path continues this far into the bay past its stop point
+COMMIT_LEAD_M = 1.0          # the car commits this far before the point where its path leaves the lane
+APPROACH_ZONE_M = 18.0       # within this distance (along the path) of the stop: at most approach_speed_mps
+BAY_ZONE_M = 26.0            # ... and for a bay across the road, at most bay_speed_mps
+ARRIVE_M = 0.35              # this close to the stop point the car brakes to a stop
+SPEED_GAIN = 1.5             # acceleration per m/s of speed error on the path (m/s^2)
+LANE_SPEED_GAIN = 1.0        # ... when keeping the lane
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -125,6 +139,18 @@ class ControllerConfig:
                               "allowed: >= confirm_evidence")
 
 
+@dataclass(frozen=True)
+class GoalMeasurement:
+    """One predicted polygon on the ground: centroid, principal axis, fusion weight (1/range^2)."""
+
+    xy: np.ndarray
+    angle: float
+    weight: float
+    range_m: float
+    extent: np.ndarray              # along / across the road, m
+    span: tuple[float, float]       # across-road coordinates covered (empty beyond SPAN_RANGE_M)
+
+
 @dataclass
 class GoalHypothesis:
     xy: np.ndarray
@@ -191,77 +217,113 @@ class GoalController:
         """One grounding step: the policy's answer for the frame taken at `ego`.
         `exist_prob` (default: 0.99 if `exists` else 0.01) weighs the sighting;
         `depth` (the camera's z-depth, metres) lets the planner keep clear of obstacles."""
-        st, cfg = self.state, self.cfg
+        st = self.state
         if st.latched:
             return
-        x, y, h = ego
-        pose = self.camera.pose(x, y, h)
-        if depth is not None and cfg.depth_clearance and (exists or st.hypotheses):
-            # what stands on the ground, kept for a few frames: what passes out of view still counts
-            st.obstacle_frames = (st.obstacle_frames + [obstacle_points(self.camera, pose, depth,
-                                                                        cfg.obstacle_range_m)])[-cfg.obstacle_memory:]
-            st.obstacles = None
-        p = (0.99 if exists else 0.01) if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
+        pose = self.camera.pose(*ego)
+        if depth is not None and self.cfg.depth_clearance and (exists or st.hypotheses):
+            self._remember_obstacles(pose, depth)
+        log_odds = self._sighting_log_odds(exists, exist_prob)
+        meas = self._measurements(pose, polygons) if exists else []
+        if meas:
+            self._on_sighting(ego, meas, log_odds)
+        else:
+            self._on_miss(ego, pose, log_odds)
+
+    def _remember_obstacles(self, pose, depth: np.ndarray) -> None:
+        """What stands on the ground, kept for a few frames: what passes out of view still counts."""
+        st, cfg = self.state, self.cfg
+        st.obstacle_frames = (st.obstacle_frames + [obstacle_points(self.camera, pose, depth,
+                                                                    cfg.obstacle_range_m)])[-cfg.obstacle_memory:]
+        st.obstacles = None
+
+    def _sighting_log_odds(self, exists: bool, exist_prob: float | None) -> float:
+        """The existence evidence of this frame: logit(exist_prob), capped by max_exist_prob."""
+        cfg = self.cfg
+        p = DEFAULT_EXIST_PROB[bool(exists)] if exist_prob is None or not math.isfinite(exist_prob) else exist_prob
         p = min(max(float(p), 1.0 - cfg.max_exist_prob), cfg.max_exist_prob)
-        log_odds = math.log(p / (1 - p))
+        return math.log(p / (1 - p))
+
+    def _measurements(self, pose, polygons: list[np.ndarray]) -> list[GoalMeasurement]:
+        """The predicted polygons as ground measurements (those within range and of a plausible area)."""
+        cfg, rh = self.cfg, self.state.road_heading
+        along_dir = np.array([math.cos(rh), math.sin(rh)])
+        across_dir = np.array([-math.sin(rh), math.cos(rh)])
         meas = []
-        if exists:
-            for p in polygons:
-                g = ground_polygon(self.camera, pose, p, cfg.max_range_m)
-                if g is None:
-                    continue
-                c, ang, area = polygon_centroid_axis(g)
-                if not (cfg.min_area_m2 <= area <= cfg.max_area_m2):
-                    continue
-                rng = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
-                rh = st.road_heading
-                along = g @ np.array([math.cos(rh), math.sin(rh)])
-                across = g @ np.array([-math.sin(rh), math.cos(rh)])
-                ext = np.array([np.ptp(along), np.ptp(across)])
-                span = (float(across.min()), float(across.max())) if rng < 35.0 else (math.inf, -math.inf)
-                meas.append((c, ang, 1.0 / max(rng, cfg.trust_range_m) ** 2, rng, ext, span))
-        if not meas:
-            st.no_target_streak += 1
-            for hyp in st.hypotheses:       # not seen though in view: evidence against it
-                if self._in_view(pose, hyp.xy):
-                    hyp.evidence += max(min(log_odds, 0.0), -cfg.miss_penalty)
-            goal = st.goal
-            if goal is not None and goal.evidence < cfg.confirm_evidence:
-                st.goal, st.path = None, None        # no longer believed
-            self._choose_goal(ego)
-            goal = st.goal
-            if goal is not None:
-                dist = float(np.hypot(goal.xy[0] - x, goal.xy[1] - y))
-                if (dist < cfg.vanish_latch_m and st.no_target_streak >= 2
-                        and self._can_commit(goal)):
-                    st.latched = True          # close, sure, and out of view / occluded: commit
-                elif (st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits
-                      and not self._sure(goal)):
-                    # a weak goal, not sure enough to commit to (a sure one out of view, e.g. during
-                    # the swing before a bay, is kept: misses in view already lower its evidence)
-                    st.goal, st.path, st.hypotheses = None, None, []
-            return
+        for poly in polygons:
+            g = ground_polygon(self.camera, pose, poly, cfg.max_range_m)
+            if g is None:
+                continue
+            c, ang, area = polygon_centroid_axis(g)
+            if not (cfg.min_area_m2 <= area <= cfg.max_area_m2):
+                continue
+            rng = float(np.hypot(c[0] - pose.C[0], c[1] - pose.C[1]))
+            along, across = g @ along_dir, g @ across_dir
+            ext = np.array([np.ptp(along), np.ptp(across)])
+            span = (float(across.min()), float(across.max())) if rng < SPAN_RANGE_M else (math.inf, -math.inf)
+            meas.append(GoalMeasurement(c, ang, 1.0 / max(rng, cfg.trust_range_m) ** 2, rng, ext, span))
+        return meas
+
+    def _on_miss(self, ego, pose, log_odds: float) -> None:
+        """A frame without a measurement: evidence against what is in view; the goal may be dropped or latched."""
+        st, cfg = self.state, self.cfg
+        st.no_target_streak += 1
+        for hyp in st.hypotheses:       # not seen though in view: evidence against it
+            if self._in_view(pose, hyp.xy):
+                hyp.evidence += max(min(log_odds, 0.0), -cfg.miss_penalty)
+        if st.goal is not None and st.goal.evidence < cfg.confirm_evidence:
+            st.goal, st.path = None, None        # no longer believed
+        self._choose_goal(ego)
+        if st.goal is not None:
+            self._latch_or_drop_unseen(ego, st.goal)
+
+    def _latch_or_drop_unseen(self, ego, goal: GoalHypothesis) -> None:
+        """A goal not seen this frame: latched if close and sure (out of view or
+        occluded), dropped if weak after decline_frames misses."""
+        st, cfg = self.state, self.cfg
+        dist = float(np.hypot(goal.xy[0] - ego[0], goal.xy[1] - ego[1]))
+        if dist < cfg.vanish_latch_m and st.no_target_streak >= 2 and self._can_commit(goal):
+            st.latched = True          # close, sure, and out of view / occluded: commit
+        elif (st.no_target_streak >= cfg.decline_frames and goal.hits <= cfg.weak_hits
+              and not self._sure(goal)):
+            # a weak goal, not sure enough to commit to (a sure one out of view, e.g. during
+            # the swing before a bay, is kept: misses in view already lower its evidence)
+            st.goal, st.path, st.hypotheses = None, None, []
+
+    def _on_sighting(self, ego, meas: list[GoalMeasurement], log_odds: float) -> None:
+        """A frame with measurements: older evidence fades, the measurements are fused, the goal re-chosen."""
+        st = self.state
         st.no_target_streak = 0
         for hyp in st.hypotheses:      # evidence fades unless seen again: false positives die out
-            hyp.weight *= cfg.decay
-        seen: list[GoalHypothesis] = []    # one frame is one sighting, however many polygons it has
-        for c, ang, w, rng, ext, span in meas:
-            best = None
-            for hyp in st.hypotheses:
-                d = float(np.hypot(*(hyp.xy - c)))
-                if d < cfg.fuse_radius_m and (best is None or d < best[0]):
-                    best = (d, hyp)
-            first = best is None or not any(best[1] is h for h in seen)
-            if best is None:
-                hyp = GoalHypothesis(np.asarray(c, float), ang, w, 1, rng, ext, span)
+            hyp.weight *= self.cfg.decay
+        self._fuse(meas, log_odds)
+        self._choose_goal(ego)
+
+    def _nearest_hypothesis(self, c: np.ndarray) -> GoalHypothesis | None:
+        """The hypothesis nearest `c` within fuse_radius_m (the first of equals)."""
+        best = None
+        for hyp in self.state.hypotheses:
+            d = float(np.hypot(*(hyp.xy - c)))
+            if d < self.cfg.fuse_radius_m and (best is None or d < best[0]):
+                best = (d, hyp)
+        return None if best is None else best[1]
+
+    def _fuse(self, meas: list[GoalMeasurement], log_odds: float) -> None:
+        """Each measurement joins its nearest hypothesis or starts one; one frame
+        is one sighting (one hit, one evidence) per hypothesis, however many polygons it has there."""
+        st = self.state
+        seen: list[GoalHypothesis] = []
+        for m in meas:
+            hyp = self._nearest_hypothesis(m.xy)
+            first = hyp is None or not any(hyp is h for h in seen)
+            if hyp is None:
+                hyp = GoalHypothesis(np.asarray(m.xy, float), m.angle, m.weight, 1, m.range_m, m.extent, m.span)
                 st.hypotheses.append(hyp)
             else:
-                hyp = best[1]
-                hyp.update(np.asarray(c, float), ang, w, rng, ext, span, count=first)
+                hyp.update(np.asarray(m.xy, float), m.angle, m.weight, m.range_m, m.extent, m.span, count=first)
             if first:
                 hyp.evidence += log_odds
                 seen.append(hyp)
-        self._choose_goal(ego)
 
     def _choose_goal(self, ego) -> None:
         st, cfg = self.state, self.cfg
@@ -269,9 +331,9 @@ class GoalController:
         fwd = np.array([math.cos(h), math.sin(h)])
         ahead = [hy for hy in st.hypotheses
                  if hy.weight >= cfg.min_weight and hy.evidence >= cfg.confirm_evidence
-                 and float((hy.xy - np.array([x, y])) @ fwd) > 1.0]
+                 and float((hy.xy - np.array([x, y])) @ fwd) > AHEAD_M]
         if not ahead:
-            if st.goal is not None and float((st.goal.xy - np.array([x, y])) @ fwd) <= 1.0:
+            if st.goal is not None and float((st.goal.xy - np.array([x, y])) @ fwd) <= AHEAD_M:
                 st.goal, st.path = None, None      # passed without committing: a decline
             return
         goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
@@ -344,7 +406,7 @@ class GoalController:
             mouth_v = vg - side * cfg.bay_straight_m
             ug -= cfg.bay_aim_back_m      # the body lags the path in the turn: its front swings forward
             u_arc = ug - R
-            th = np.linspace(0, np.pi / 2, 20)
+            th = np.linspace(0, np.pi / 2, ARC_POINTS)
             # swing to the far side of the aisle as far as the arc wants, within reach of the lane
             # (a far, partly seen bay looks shallower), and less if that would touch something there
             want = float(np.clip(mouth_v - side * R, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
@@ -354,12 +416,12 @@ class GoalController:
                     v_start = want + side * 0.3 * k
                     if k and (v_start - (vg - side * R)) * side > 0:
                         return                    # the arc would overshoot the bay
-                    u1, v1 = s_curve(ux, v0, u_arc - 3.0, v_start, cfg.s_curve_radius_m)
-                    keep = u1 < u_arc - 3.05
-                    u = np.concatenate([u1[keep], [u_arc - 3.0], u_arc + R * np.sin(th), [ug, ug]])
+                    u1, v1 = s_curve(ux, v0, u_arc - ARC_LEAD_IN_M, v_start, cfg.s_curve_radius_m)
+                    keep = u1 < u_arc - (ARC_LEAD_IN_M + 0.05)     # the S up to the straight's start
+                    u = np.concatenate([u1[keep], [u_arc - ARC_LEAD_IN_M], u_arc + R * np.sin(th), [ug, ug]])
                     v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
-                                        [vg, vg + side * 6.0]])
-                    yield u, v, ug, vg, s_radius(u_arc - 3.0 - u1[1], v_start - v0)
+                                        [vg, vg + side * BAY_RUN_OUT_M]])
+                    yield u, v, ug, vg, s_radius(u_arc - ARC_LEAD_IN_M - u1[1], v_start - v0)
         first = None
         for u, v, gu, gv, radius in candidates():
             xy, stop = self._polyline(u, v, gu, gv, c, s)
@@ -486,45 +548,70 @@ class GoalController:
 
     # -- control ----------------------------------------------------------
     def act(self, ego: tuple[float, float, float], speed: float) -> np.ndarray:
+        """One control step: keep the lane (no goal, or not yet sure at the commit point) or follow the path."""
         st, cfg = self.state, self.cfg
-        x, y, h = ego
         if st.goal is None or st.path is None:
             return self._lane_keep(ego, speed, cfg.cruise_speed_mps)
-        if not st.latched:
-            u_ego = self._along((x, y))
-            if self.is_across(st.goal):
-                # keep refining a bay until the quarter arc begins; the swing across the aisle
-                # before it leaves the lane too, so it also waits for the commit evidence
-                commit = self._along(st.goal.xy) - cfg.turn_radius_m - 3.0
-                start = self.merge_start()
-                if not self._can_commit(st.goal) and start is not None:
-                    commit = min(commit, start)
-                elif start is not None and u_ego >= start - 1.0:
-                    st.swinging = True       # the swing has begun on a path the car can follow
-            else:
-                commit = self.merge_start()
-                if commit is None:   # the path stays in the lane: committing is braking for the stop
-                    commit = self._along(st.stop_xy) - cfg.latch_distance_m
-            if u_ego >= commit - 1.0:
-                if not self._can_commit(st.goal):
-                    # not sure enough to leave the lane, or sure too late to swing before the bay
-                    # at a radius the car can follow (it would cut into what borders the aisle):
-                    # hold the lane, slowly, and keep looking (a goal passed is dropped)
-                    return self._lane_keep(ego, speed, cfg.approach_speed_mps)
-                st.latched = True            # committed: the path leaves the lane / turns in now
-        path = st.path
-        p = np.array([x, y])
-        remaining = distance_along(path, p, st.stop_xy)
+        if not st.latched and not self._commit_or_hold(ego):
+            # not sure enough to leave the lane, or sure too late to swing before the bay
+            # at a radius the car can follow (it would cut into what borders the aisle):
+            # hold the lane, slowly, and keep looking (a goal passed is dropped)
+            return self._lane_keep(ego, speed, cfg.approach_speed_mps)
+        return self._follow_path(ego, speed)
+
+    def _commit_point(self, u_ego: float) -> float:
+        """Where along the road the car must be sure: for a bay, where the quarter arc
+        begins (or the swing before it, if not yet sure); else where the path leaves
+        the lane, or latch_distance_m before a stop in the lane."""
+        st, cfg = self.state, self.cfg
+        if self.is_across(st.goal):
+            # keep refining a bay until the quarter arc begins; the swing across the aisle
+            # before it leaves the lane too, so it also waits for the commit evidence
+            commit = self._along(st.goal.xy) - cfg.turn_radius_m - ARC_LEAD_IN_M
+            start = self.merge_start()
+            if not self._can_commit(st.goal) and start is not None:
+                commit = min(commit, start)
+            elif start is not None and u_ego >= start - COMMIT_LEAD_M:
+                st.swinging = True       # the swing has begun on a path the car can follow
+            return commit
+        commit = self.merge_start()
+        if commit is None:   # the path stays in the lane: committing is braking for the stop
+            commit = self._along(st.stop_xy) - cfg.latch_distance_m
+        return commit
+
+    def _commit_or_hold(self, ego) -> bool:
+        """Latch on the goal at its commit point if sure; False: hold the lane (not there, or not sure)."""
+        st = self.state
+        u_ego = self._along(ego[:2])
+        if not u_ego >= self._commit_point(u_ego) - COMMIT_LEAD_M:
+            return True
+        if not self._can_commit(st.goal):
+            return False
+        st.latched = True            # committed: the path leaves the lane / turns in now
+        return True
+
+    def _reference_speed(self, remaining: float) -> float:
+        """The speed profile along the path: cruise, braking at decel_mps2 to the
+        stop, slower near it (APPROACH_ZONE_M, BAY_ZONE_M), 0 on arrival."""
+        st, cfg = self.state, self.cfg
         v_ref = min(cfg.cruise_speed_mps, math.sqrt(max(0.0, 2 * cfg.decel_mps2 * max(remaining - 0.2, 0.0))))
-        if remaining < 18.0:
+        if remaining < APPROACH_ZONE_M:
             v_ref = min(v_ref, cfg.approach_speed_mps)
-        if remaining < 26.0 and self.is_across(st.goal):
+        if remaining < BAY_ZONE_M and self.is_across(st.goal):
             v_ref = min(v_ref, cfg.bay_speed_mps)
-        if remaining < 0.35 or st.arrived:
+        if remaining < ARRIVE_M or st.arrived:
             v_ref = 0.0
-        steer = track(path, p, h, preview=cfg.preview_s * abs(speed))
-        acc = np.clip(1.5 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
-        if v_ref == 0.0:
+        return v_ref
+
+    def _follow_path(self, ego, speed: float) -> np.ndarray:
+        """Track the planned path at the reference speed; stopped for stop_hold_s, the car has arrived."""
+        st, cfg = self.state, self.cfg
+        x, y, h = ego
+        p = np.array([x, y])
+        v_ref = self._reference_speed(distance_along(st.path, p, st.stop_xy))
+        steer = track(st.path, p, h, preview=cfg.preview_s * abs(speed))
+        acc = np.clip(SPEED_GAIN * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
+        if v_ref == 0.0:     # brake firmly (at least 2 m/s^2) while rolling, then hold
             acc = -min(ACCEL_RANGE, max(2.0, 3.0 * speed)) if speed > 0.05 else -0.3 * speed
             if abs(speed) < 0.5:
                 st.stopped_for += self.dt
@@ -540,7 +627,7 @@ class GoalController:
         u = c * x + s * y
         path = np.array([lane + (u - 8.0) * np.array([c, s]), lane + (u + 30.0) * np.array([c, s])])
         steer = track(path, np.array([x, y]), h)
-        acc = np.clip(1.0 * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
+        acc = np.clip(LANE_SPEED_GAIN * (v_ref - speed), -ACCEL_RANGE, ACCEL_RANGE)
         return np.array([acc / ACCEL_RANGE, np.clip(steer / STEER_RANGE, -1, 1)])
 
     @property
