@@ -16,7 +16,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from envs.errors import InputError
+from envs.families import family_module
 from sim_eval import correlate
 from sim_eval.failures import failed_calls_text
 from sim_eval.report import charts
@@ -262,7 +265,6 @@ class _Pictures:
         self.sources: dict[str, SampleSource | str] = {}
 
     def closed(self, jobs: list[tuple[RunData, dict, list[dict]]]) -> None:
-        from tqdm import tqdm
         for run, row, recs in tqdm(jobs, disable=self.quiet or not jobs, desc="report: frames", unit="ep",
                                    dynamic_ncols=True, file=sys.stderr):
             recs = [r for r in recs if r is not None]
@@ -369,16 +371,20 @@ def _spread(rows: list[dict], n: int) -> list[dict]:
 
 # --------------------------------------------------------------- sections
 
-def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int,
-                     traj_max: int) -> tuple[str, str, str, str]:
-    ids = _episode_ids(runs)
-    gallery_ids = ids[:gallery_max]
-    failures: dict[str, list[tuple[RunData, dict]]] = {}
+def _failures_by_outcome(runs: list[RunData], failed) -> dict[str, list[tuple[RunData, dict]]]:
+    """Each run's failed rows (`failed(row)`: the failure class or None), grouped by class."""
+    out: dict[str, list[tuple[RunData, dict]]] = {}
     for r in runs:
         for row in r.rows:
-            why = _cl_failed(row)
+            why = failed(row)
             if why:
-                failures.setdefault(why, []).append((r, row))
+                out.setdefault(why, []).append((r, row))
+    return out
+
+
+def _render_closed_pictures(runs: list[RunData], pics: _Pictures, gallery_ids: list, failures: dict,
+                            failures_max: int) -> None:
+    """Render every frame the gallery and the failures show, in one batch per episode."""
     jobs: dict[tuple, tuple[RunData, dict, list]] = {}
     for r in runs:
         for row in r.rows:
@@ -389,11 +395,14 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
             jobs.setdefault((str(r.path), row["id"]), (r, row, []))[2].append(failure_frame(row))
     pics.closed(list(jobs.values()))
 
+
+def _closed_gallery(runs: list[RunData], pics: _Pictures, gallery_ids: list, n_ids: int) -> str:
+    """One frame per episode: side by side for several runs."""
     g = [f"<p>One frame per episode (the middle of those with a target in view): prediction "
          f"<span class='sw' style='background:rgb(40,210,60)'></span>green, ground truth "
          f"<span class='sw' style='background:rgb(230,40,40)'></span>red, overlap "
          f"<span class='sw' style='background:rgb(250,220,40)'></span>yellow. "
-         f"Showing {len(gallery_ids)} of {len(ids)} episodes.</p>"]
+         f"Showing {len(gallery_ids)} of {n_ids} episodes.</p>"]
     single, flat = len(runs) == 1, []
     for sid in gallery_ids:
         first = next(r.row(sid) for r in runs if r.row(sid) is not None)
@@ -415,6 +424,25 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
                  f'{"".join(figs)}</div></div>')
     if single:
         g.append(f"<div class='grid'>{''.join(flat)}</div>")
+    return "\n".join(g)
+
+
+def _closed_failure_figure(r: RunData, row: dict, why: str, pics: _Pictures) -> str:
+    extra = [f"{_tag(r.label)} <b>{_e(row['id'])}</b> {_tag(row.get('type'))}", _instr(row)]
+    if row.get("final_distance_m") is not None:
+        extra.append(f"final distance to the nearest true region {row['final_distance_m']:.1f} m")
+    if row.get("error"):
+        extra.append(f"<span class='muted'>{_e(str(row['error'])[:300])}</span>")
+    extra.append(f'<a href="#traj-{_e(row["id"])}">trajectory</a>')
+    pic = pics.closed_get(r, row, failure_frame(row))
+    if pic is not None and pic.caption:
+        extra.insert(2, _e(pic.caption))
+        pic = Picture(pic.uri, "", pic.error)
+    return _figure_html(pic, extra, f"{row['id']} {why}")
+
+
+def _closed_failures(failures: dict, pics: _Pictures, failures_max: int) -> str:
+    """The failed episodes by outcome, up to `failures_max` pictures each."""
     f = ["<p class='muted'>For a miss, a frame with the target in view; for a wrong or false stop, the last frame "
          "that said a target is there; otherwise the last frame the policy saw.</p>"]
     if not failures:
@@ -423,57 +451,74 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
         items = failures.get(why) or []
         if not items:
             continue
-        figs = []
-        for r, row in items[:failures_max]:
-            extra = [f"{_tag(r.label)} <b>{_e(row['id'])}</b> {_tag(row.get('type'))}", _instr(row)]
-            if row.get("final_distance_m") is not None:
-                extra.append(f"final distance to the nearest true region {row['final_distance_m']:.1f} m")
-            if row.get("error"):
-                extra.append(f"<span class='muted'>{_e(str(row['error'])[:300])}</span>")
-            extra.append(f'<a href="#traj-{_e(row["id"])}">trajectory</a>')
-            pic = pics.closed_get(r, row, failure_frame(row))
-            if pic is not None and pic.caption:
-                extra.insert(2, _e(pic.caption))
-                pic = Picture(pic.uri, "", pic.error)
-            figs.append(_figure_html(pic, extra, f"{row['id']} {why}"))
+        figs = [_closed_failure_figure(r, row, why, pics) for r, row in items[:failures_max]]
         more = f" (showing {failures_max})" if len(items) > failures_max else ""
         f.append(f"<h3>{_e(CLOSED_FAILURE_TEXT.get(why, why))}: {len(items)}{more}</h3>"
                  f"<div class='grid'>{''.join(figs)}</div>")
+    return "\n".join(f)
+
+
+def _episode_scene(runs: list[RunData], sid: str, pics: _Pictures):
+    """The scene of episode `sid` from the first run that kept its scenario (None if none did or it fails)."""
+    for r in runs:
+        if r.row(sid) is not None and sid in r.scenarios:
+            try:
+                spec = r.scenarios[sid]
+                return family_module(spec.family).build_scene(spec)
+            except Exception as exc:  # noqa: BLE001
+                pics.problems.append(f"{sid}: scene could not be built ({type(exc).__name__}: {exc})")
+    return None
+
+
+def _trajectory_figures(runs: list[RunData], pics: _Pictures, sid: str) -> tuple[str, str]:
+    """(trajectory figure, timeline figure) of one episode over every run that has it."""
+    entries, first = [], None
+    for j, r in enumerate(runs):
+        row = r.row(sid)
+        if row is not None:
+            first = first or row
+            entries.append((r.label, row, RUN_COLORS[j % len(RUN_COLORS)]))
+    scene = _episode_scene(runs, sid, pics)
+    try:
+        png = trajectory_png(entries, scene, title=f"{sid}: {first.get('instruction')}")
+        body = _img(png_uri(png), f"trajectory {sid}")
+    except Exception as exc:  # noqa: BLE001
+        pics.problems.append(f"{sid}: trajectory plot failed ({type(exc).__name__}: {exc})")
+        body = f"<div class='muted'>no plot: {_e(exc)}</div>"
+    timeline = (f'<figure class="traj"><div>{_timelines(entries, pics)}</div><figcaption><b>{_e(sid)}</b> '
+                f'<a href="#traj-{_e(sid)}">trajectory</a></figcaption></figure>')
+    trajectory = (f'<figure class="traj" id="traj-{_e(sid)}">{body}<figcaption><b>{_e(sid)}</b> '
+                  f'{_tag(first.get("family"))}{_tag(first.get("type"))} {_instr(first)}</figcaption></figure>')
+    return trajectory, timeline
+
+
+def _closed_trajectories(runs: list[RunData], pics: _Pictures, ids: list, traj_max: int) -> tuple[str, str]:
+    """The trajectories and timelines sections of the first `traj_max` episodes."""
     t = [f"<p>Top-down, metres: road light grey, landmarks dark grey, true target regions red; each run's path "
          f"(dot start, square end, X crash), goal estimates (dots) and final goal (star). "
          f"Showing {min(traj_max, len(ids))} of {len(ids)} episodes.</p>"]
-    from tqdm import tqdm
     tfigs: list[str] = []
     tl = ["<p>Per episode and run: existence probability and IoU per grounding (shaded: the target in "
           "view), the controller's goal error in metres (right axis) and its commit (dashed).</p>"]
     for sid in tqdm(ids[:traj_max], disable=pics.quiet or not ids, desc="report: trajectories", unit="ep",
                     dynamic_ncols=True, file=sys.stderr):
-        entries, scene, first = [], None, None
-        for j, r in enumerate(runs):
-            row = r.row(sid)
-            if row is None:
-                continue
-            first = first or row
-            entries.append((r.label, row, RUN_COLORS[j % len(RUN_COLORS)]))
-            if scene is None and sid in r.scenarios:
-                try:
-                    from envs.families import family_module
-                    spec = r.scenarios[sid]
-                    scene = family_module(spec.family).build_scene(spec)
-                except Exception as exc:  # noqa: BLE001
-                    pics.problems.append(f"{sid}: scene could not be built ({type(exc).__name__}: {exc})")
-        try:
-            png = trajectory_png(entries, scene, title=f"{sid}: {first.get('instruction')}")
-            body = _img(png_uri(png), f"trajectory {sid}")
-        except Exception as exc:  # noqa: BLE001
-            pics.problems.append(f"{sid}: trajectory plot failed ({type(exc).__name__}: {exc})")
-            body = f"<div class='muted'>no plot: {_e(exc)}</div>"
-        tl.append(f'<figure class="traj"><div>{_timelines(entries, pics)}</div><figcaption><b>{_e(sid)}</b> '
-                  f'<a href="#traj-{_e(sid)}">trajectory</a></figcaption></figure>')
-        tfigs.append(f'<figure class="traj" id="traj-{_e(sid)}">{body}<figcaption><b>{_e(sid)}</b> '
-                     f'{_tag(first.get("family"))}{_tag(first.get("type"))} {_instr(first)}</figcaption></figure>')
+        trajectory, timeline = _trajectory_figures(runs, pics, sid)
+        tl.append(timeline)
+        tfigs.append(trajectory)
     t.append(f"<div class='grid'>{''.join(tfigs)}</div>")
-    return "\n".join(g), "\n".join(f), "\n".join(t), "\n".join(tl)
+    return "\n".join(t), "\n".join(tl)
+
+
+def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int,
+                     traj_max: int) -> tuple[str, str, str, str]:
+    """The closed-loop gallery, failures, trajectories and timelines sections."""
+    ids = _episode_ids(runs)
+    gallery_ids = ids[:gallery_max]
+    failures = _failures_by_outcome(runs, _cl_failed)
+    _render_closed_pictures(runs, pics, gallery_ids, failures, failures_max)
+    gallery = _closed_gallery(runs, pics, gallery_ids, len(ids))
+    failed = _closed_failures(failures, pics, failures_max)
+    return (gallery, failed, *_closed_trajectories(runs, pics, ids, traj_max))
 
 
 def _timelines(entries: list, pics: _Pictures) -> str:
@@ -488,13 +533,12 @@ def _timelines(entries: list, pics: _Pictures) -> str:
     return "".join(out)
 
 
-def _open_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int) -> tuple[str, str]:
-    first = runs[0]
-    pick = [r["id"] for r in _spread(first.rows, gallery_max)]
+def _open_gallery(runs: list[RunData], pics: _Pictures, gallery_max: int) -> str:
+    """Up to `gallery_max` samples spread over the types: side by side for several runs."""
+    pick = [r["id"] for r in _spread(runs[0].rows, gallery_max)]
     g = ["<p>Prediction green, ground truth red, overlap yellow. "
          f"Showing {len(pick)} of {len(_episode_ids(runs))} samples.</p>"]
     single, flat = len(runs) == 1, []
-    from tqdm import tqdm
     for sid in tqdm(pick, disable=pics.quiet or not pick, desc="report: samples", unit="sample",
                     dynamic_ncols=True, file=sys.stderr):
         figs = []
@@ -515,13 +559,13 @@ def _open_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failu
                  f'<div class="grid" style="--k:{len(figs)}">{"".join(figs)}</div></div>')
     if single:
         g.append(f"<div class='grid'>{''.join(flat)}</div>")
+    return "\n".join(g)
+
+
+def _open_failures(runs: list[RunData], pics: _Pictures, failures_max: int) -> str:
+    """The failed samples by class, up to `failures_max` pictures each."""
     f = []
-    groups: dict[str, list] = {}
-    for r in runs:
-        for row in r.rows:
-            why = _ol_failed(row)
-            if why:
-                groups.setdefault(why, []).append((r, row))
+    groups = _failures_by_outcome(runs, _ol_failed)
     if not groups:
         f.append("<p>No failed samples.</p>")
     for why in OPEN_FAILURES:
@@ -536,7 +580,12 @@ def _open_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failu
             figs.append(_figure_html(pics.open(r, row), extra, f"{row['id']} {why}"))
         more = f" (showing {failures_max})" if len(items) > failures_max else ""
         f.append(f"<h3>{_e(OPEN_FAILURE_TEXT[why])}: {len(items)}{more}</h3><div class='grid'>{''.join(figs)}</div>")
-    return "\n".join(g), "\n".join(f)
+    return "\n".join(f)
+
+
+def _open_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, failures_max: int) -> tuple[str, str]:
+    """The open-loop gallery and failures sections."""
+    return _open_gallery(runs, pics, gallery_max), _open_failures(runs, pics, failures_max)
 
 
 def _videos_section(runs: list[RunData], out_path: Path) -> str:
@@ -605,6 +654,69 @@ def _correlation_section(dirs: list[Path]) -> str:
             f"{_img(png_uri(png), 'open-loop against closed-loop metrics, one point per policy')}")
 
 
+def _log_runs(runs: list[RunData], log) -> None:
+    for r in runs:
+        log(f"report: {r.path}: {r.kind}, {len(r.rows)} row(s)" + (f", {len(r.skipped)} skipped" if r.skipped else ""))
+        for s in r.skipped:
+            log(f"report: {r.path}/results.jsonl: skipped {s}")
+        for n in r.notes:
+            log(f"report: {r.path}: {n}")
+
+
+NO_CLOSED = "<p class='muted'>No closed-loop runs.</p>"
+
+
+def _sections(runs: list[RunData], closed: list[RunData], opened: list[RunData], dirs: list[Path], out_path: Path,
+              pics: _Pictures, gallery_max: int, failures_max: int, trajectories_max: int) -> dict[str, str]:
+    """Every section's HTML by element id (closed loop first, then open loop, then the rest)."""
+    sec: dict[str, str] = {}
+    chart_imgs: list[tuple[str, bytes]] = []
+    if closed:
+        sec["summary-closed-loop"] = closed_loop_tables(closed)
+        chart_imgs += closed_loop_charts(closed)
+        sec["gallery"], sec["failures"], sec["trajectories"], sec["timelines"] = _closed_sections(
+            closed, pics, gallery_max, failures_max, trajectories_max)
+    else:
+        sec["summary-closed-loop"] = sec["trajectories"] = sec["timelines"] = NO_CLOSED
+    if opened:
+        sec["summary-open-loop"] = open_loop_tables(opened)
+        chart_imgs += open_loop_charts(opened)
+        og, of = _open_sections(opened, pics, gallery_max, failures_max)
+        sec["gallery"] = sec.get("gallery", "") + ("<h3>Open loop</h3>" if closed else "") + og
+        sec["failures"] = sec.get("failures", "") + ("<h3>Open loop</h3>" if closed else "") + of
+    else:
+        sec["summary-open-loop"] = "<p class='muted'>No open-loop runs.</p>"
+    if not closed and not opened:
+        sec["gallery"] = sec["failures"] = "<p class='muted'>No usable rows.</p>"
+    sec["charts"] = ("<div class='grid'>" + "".join(f"<div>{_img(png_uri(png), name)}</div>" for name, png in chart_imgs)
+                     + "</div>") if chart_imgs else "<p class='muted'>Nothing to chart.</p>"
+    sec["correlation"] = _correlation_section(dirs)
+    sec["videos"] = _videos_section(runs, out_path)
+    sec["skipped"] = _skipped_section(runs, pics.problems)
+    return sec
+
+
+HEADS = [("summary-closed-loop", "Closed loop: summary"), ("summary-open-loop", "Open loop: summary"),
+         ("charts", "Charts by type and family"), ("gallery", "Gallery"), ("failures", "Failures by outcome"),
+         ("trajectories", "Trajectories"), ("timelines", "Timelines"),
+         ("correlation", "Open loop against closed loop"), ("videos", "Videos"),
+         ("skipped", "Skipped rows and problems")]
+
+
+def _page(title: str, runs: list[RunData], sec: dict[str, str], open_first: bool) -> str:
+    """The whole page: title, what it was built from, a navigation line and the sections."""
+    meta = "; ".join(f"{_e(r.label)}: {_e(r.kind)}, {len(r.rows)} rows from <code>{_e(r.path)}</code>" for r in runs)
+    order = [HEADS[1], HEADS[0]] + HEADS[2:] if open_first else HEADS
+    nav = " &middot; ".join(f'<a href="#{k}">{_e(v)}</a>' for k, v in order)
+    body = "\n".join(f'<section id="{k}"><h2>{_e(v)}</h2>\n{sec[k]}\n</section>' for k, v in order)
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+    return (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>{_e(title)}</title>"
+            f"<meta name='viewport' content='width=device-width, initial-scale=1'><style>{CSS}</style></head>"
+            f"<body><h1>{_e(title)}</h1><p class='muted'>{meta}. Built {stamp} from the rows only "
+            f"(results.jsonl is the source of truth; frames are re-rendered deterministically).</p>"
+            f"<p>{nav}</p>\n{body}\n{IMAGE_CHECK_JS}</body></html>\n")
+
+
 def build_report(run_dirs, out: str | Path | None = None, *, title: str | None = None, gallery_max: int = 24,
                  failures_max: int = 8, trajectories_max: int = 60, width: int = 480, quiet: bool = False,
                  log=None) -> ReportResult:
@@ -623,57 +735,13 @@ def build_report(run_dirs, out: str | Path | None = None, *, title: str | None =
     out_path = Path(out) if out is not None else _default_out(dirs)
     if not out_path.parent.exists():
         raise InputError(f"{out_path}: directory {out_path.parent} does not exist")
-    for r in runs:
-        log(f"report: {r.path}: {r.kind}, {len(r.rows)} row(s)" + (f", {len(r.skipped)} skipped" if r.skipped else ""))
-        for s in r.skipped:
-            log(f"report: {r.path}/results.jsonl: skipped {s}")
-        for n in r.notes:
-            log(f"report: {r.path}: {n}")
+    _log_runs(runs, log)
     pics = _Pictures(width, quiet, log)
     closed = [r for r in runs if r.kind == CLOSED and r.rows]
     opened = [r for r in runs if r.kind == OPEN and r.rows]
-    sec: dict[str, str] = {}
-    chart_imgs: list[tuple[str, bytes]] = []
-    if closed:
-        sec["summary-closed-loop"] = closed_loop_tables(closed)
-        chart_imgs += closed_loop_charts(closed)
-        sec["gallery"], sec["failures"], sec["trajectories"], sec["timelines"] = _closed_sections(
-            closed, pics, gallery_max, failures_max, trajectories_max)
-    else:
-        sec["summary-closed-loop"] = "<p class='muted'>No closed-loop runs.</p>"
-        sec["trajectories"] = sec["timelines"] = "<p class='muted'>No closed-loop runs.</p>"
-    if opened:
-        sec["summary-open-loop"] = open_loop_tables(opened)
-        chart_imgs += open_loop_charts(opened)
-        og, of = _open_sections(opened, pics, gallery_max, failures_max)
-        sec["gallery"] = sec.get("gallery", "") + ("<h3>Open loop</h3>" if closed else "") + og
-        sec["failures"] = sec.get("failures", "") + ("<h3>Open loop</h3>" if closed else "") + of
-    else:
-        sec["summary-open-loop"] = "<p class='muted'>No open-loop runs.</p>"
-    if not closed and not opened:
-        sec["gallery"] = sec["failures"] = "<p class='muted'>No usable rows.</p>"
-    sec["charts"] = ("<div class='grid'>" + "".join(f"<div>{_img(png_uri(png), name)}</div>" for name, png in chart_imgs)
-                     + "</div>") if chart_imgs else "<p class='muted'>Nothing to chart.</p>"
-    sec["correlation"] = _correlation_section(dirs)
-    sec["videos"] = _videos_section(runs, out_path)
-    sec["skipped"] = _skipped_section(runs, pics.problems)
-
+    sec = _sections(runs, closed, opened, dirs, out_path, pics, gallery_max, failures_max, trajectories_max)
     title = title or ("sim-eval report: " + ", ".join(r.label for r in runs))
-    meta = "; ".join(f"{_e(r.label)}: {_e(r.kind)}, {len(r.rows)} rows from <code>{_e(r.path)}</code>" for r in runs)
-    heads = [("summary-closed-loop", "Closed loop: summary"), ("summary-open-loop", "Open loop: summary"),
-             ("charts", "Charts by type and family"), ("gallery", "Gallery"), ("failures", "Failures by outcome"),
-             ("trajectories", "Trajectories"), ("timelines", "Timelines"),
-             ("correlation", "Open loop against closed loop"), ("videos", "Videos"),
-             ("skipped", "Skipped rows and problems")]
-    order = heads if closed or not opened else [heads[1], heads[0]] + heads[2:]
-    nav = " &middot; ".join(f'<a href="#{k}">{_e(v)}</a>' for k, v in order)
-    body = "\n".join(f'<section id="{k}"><h2>{_e(v)}</h2>\n{sec[k]}\n</section>' for k, v in order)
-    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-    page = (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>{_e(title)}</title>"
-            f"<meta name='viewport' content='width=device-width, initial-scale=1'><style>{CSS}</style></head>"
-            f"<body><h1>{_e(title)}</h1><p class='muted'>{meta}. Built {stamp} from the rows only "
-            f"(results.jsonl is the source of truth; frames are re-rendered deterministically).</p>"
-            f"<p>{nav}</p>\n{body}\n{IMAGE_CHECK_JS}</body></html>\n")
+    page = _page(title, runs, sec, open_first=bool(opened) and not closed)
     tmp = out_path.with_name(out_path.name + ".tmp")
     tmp.write_text(page, encoding="utf-8")
     os.replace(tmp, out_path)
