@@ -122,8 +122,3 @@ class Camera:
         """Pixels (N, 2) with z-depth (N,) -> world points (N, 3)."""
         rays = self.pixel_rays(pose, uv)
         return pose.C + rays * np.asarray(depth, dtype=np.float64).reshape(-1, 1)
-
-    def ground_range_at(self, pose: CameraPose, uv: np.ndarray) -> np.ndarray:
-        """Horizontal distance from the camera to the ground point seen at each pixel."""
-        g = self.backproject_ground(pose, uv)
-        return np.hypot(g[:, 0] - pose.C[0], g[:, 1] - pose.C[1])

@@ -242,10 +242,6 @@ def landmark_place(category: str, place: str | None) -> str:
     return place
 
 
-def template_ids(phrasing: str) -> tuple[str, ...]:
-    return tuple(f"{phrasing}/{i}" for i in range(len(TEMPLATES[phrasing])))
-
-
 def phrasing_vocabulary(phrasing: str) -> dict[str, tuple[str, ...]]:
     """Every phrase (lower case) of a phrasing set, by kind; used by tests."""
     _check_phrasing(phrasing)
@@ -260,18 +256,6 @@ def phrasing_vocabulary(phrasing: str) -> dict[str, tuple[str, ...]]:
         "bay_fillers": BAY_FILLERS[phrasing],
     }
     return out
-
-
-def template_fragments(phrasing: str) -> tuple[str, ...]:
-    """The literal (non-slot) text of each template, lower case, stripped of
-    slots and punctuation-only pieces: what identifies a template in text."""
-    frags = []
-    for t in TEMPLATES[phrasing]:
-        for piece in re.split(r"\{[A-Za-z]+\}", t):
-            p = piece.strip().lower()
-            if re.search(r"[a-z]", p):
-                frags.append(p)
-    return tuple(dict.fromkeys(frags))
 
 
 def template_pattern(template: str) -> re.Pattern:

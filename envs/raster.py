@@ -259,20 +259,6 @@ def resolve(ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, c
 
 
 @njit(cache=True, nogil=True)
-def fill_convex(uv, mask):
-    """Rasterise one convex polygon (pixels) into a boolean mask (OR)."""
-    m = uv.shape[0]
-    if m < 3:
-        return
-    height, width = mask.shape
-    r0, r1 = _span_rows(uv, m, height)
-    for r in range(r0, r1 + 1):
-        c0, c1 = _row_span(uv, m, r + 0.5, width)
-        for c in range(c0, c1 + 1):
-            mask[r, c] = True
-
-
-@njit(cache=True, nogil=True)
 def clip_project(pts_world, R, C, fx, fy, cx, cy, near):
     """Near-clip a planar world polygon and project it: (m, 2) pixels."""
     n = pts_world.shape[0]

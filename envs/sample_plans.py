@@ -11,7 +11,7 @@ import numpy as np
 from envs import fastrng
 from envs.instructions import PEOPLE, Descriptor, LandmarkFacts
 from envs.sample_layout import _family_category_weights, _Layout, _new_landmark, _one_off, _places_for
-from envs.vocab import COLORS, RELATIONS, SIDES
+from envs.vocab import COLORS, SIDES
 
 NO_TARGET_KINDS = {"absent_color": 0.36, "wrong_side": 0.27, "absent_category": 0.32, "absent_ordinal": 0.05}
 NEAR_MISS_SHARE = 0.6        # no-target samples that get explicit near misses
@@ -53,7 +53,7 @@ def _ordinal_ok(lay: _Layout, idx: list[int]) -> bool:
     return all(b - a >= ORDINAL_GAP_M for a, b in zip(xs, xs[1:]))
 
 
-def _ordinal_descriptor(lay: _Layout, rng: np.random.Generator, t: int) -> Descriptor | None:
+def _ordinal_descriptor(lay: _Layout, t: int) -> Descriptor | None:
     f = lay.facts[t]
     for attrs in [("side",), ("color", "side"), (), ("color",)]:
         base = _descriptor_of(f, attrs)
@@ -69,7 +69,7 @@ def _ordinal_descriptor(lay: _Layout, rng: np.random.Generator, t: int) -> Descr
 
 def _unique_descriptor(lay: _Layout, rng: np.random.Generator, t: int) -> Descriptor | None:
     if float(rng.random()) < 0.35:
-        d = _ordinal_descriptor(lay, rng, t)
+        d = _ordinal_descriptor(lay, t)
         if d is not None:
             return d
     f = lay.facts[t]
@@ -77,7 +77,7 @@ def _unique_descriptor(lay: _Layout, rng: np.random.Generator, t: int) -> Descri
         d = _descriptor_of(f, attrs)
         if lay.matches(d) == [t]:
             return d
-    return _ordinal_descriptor(lay, rng, t)
+    return _ordinal_descriptor(lay, t)
 
 
 
@@ -91,14 +91,6 @@ class _Plan:
     relation: str
     targets: list[int]           # layout indices
     no_target_kind: str | None = None
-
-
-def _common_relations(lay: _Layout, idx: list[int]) -> list[str]:
-    rels = None
-    for i in idx:
-        g = set(lay.good_relations(i))
-        rels = g if rels is None else rels & g
-    return [r for r in RELATIONS if r in (rels or set())]
 
 
 def _plan_single(lay: _Layout, rng: np.random.Generator) -> _Plan | None:

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
-import os
 import sys
 from dataclasses import dataclass
 from functools import lru_cache
@@ -452,7 +451,3 @@ def generate_split(split: str, n: int, seed: int = 0, camera: CameraSpec | None 
     camera = camera or DEFAULT_CAMERA
     jobs = ((split, i, seed, camera, mix, family_mix) for i in range(start, start + n))
     yield from ordered_map(_sample_job, jobs, workers)
-
-
-def default_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))

@@ -40,6 +40,5 @@ DEFAULT_PLACE = {
 }
 
 EGO_LENGTH = 5.0  # highway-env Vehicle.LENGTH
-EGO_WIDTH = 2.0
 REGION_LENGTH_M = 6.0
 REGION_GAP_M = EGO_LENGTH / 2 + 0.5  # docs/scenarios.md: stopping in a region is not a collision

@@ -38,7 +38,7 @@ def _single_thread() -> None:
     cv2.setNumThreads(1)
 
 
-def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
+def bench_render(frames: int = 200) -> dict:
     """Frames/s of our renderer (every GT buffer) at 640x360 and 1600x900 and of
     highway-env's own top-down rgb_array render, on one scene in one run; and
     ms per 1600x900 frame of each sensor corruption (severity 3)."""

@@ -1,6 +1,6 @@
 """`sim-eval bench remote`: what the remote protocol costs, measured beside
-the same policy in-process in one run (this machine's speed drifts, so the
-ratio and the difference are the figures).
+the same policy in-process in one run (a machine's speed drifts between
+runs, so the ratio and the difference are the figures).
 
 - Per call: a probe policy (`ProbePolicy`, nearly free, so the transport is
   what is measured) in-process and through `sim-eval serve` in a separate

@@ -12,7 +12,7 @@ deceleration) before that region's far edge.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -118,7 +118,3 @@ def amodal_polygons(frame, min_fraction: float = PRESENT_MASK_FRACTION) -> list[
     size = frame.road.size
     return [np.asarray(r.image_polygon, dtype=np.float64) for r in frame.regions
             if len(r.image_polygon) >= 3 and int(r.mask_amodal.sum()) >= min_fraction * size]
-
-
-def at_resolution(spec: ScenarioSpec, width: int | None, height: int | None) -> CameraSpec:
-    return spec.camera if not (width and height) else replace(spec.camera, width=width, height=height)

@@ -153,7 +153,7 @@ class EffNetLite0(_Frozen):
         self.out_channels = 112
         for p in self.parameters():
             p.requires_grad_(False)
-        self.channels_last = fuse     # oneDNN's depthwise convolutions run about 1.5x faster in NHWC here
+        self.channels_last = fuse     # oneDNN's depthwise convolutions are faster in NHWC (channels last)
         if fuse:
             self.to(memory_format=torch.channels_last)
 

@@ -14,7 +14,6 @@ Ablation switches (the paper's Table 3): `ldpm.enabled=false` (Model i),
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -241,10 +240,6 @@ def load_config(path: str | Path, base: str | None = None) -> GennavConfig:
 
 def config_to_dict(cfg: Any) -> dict:
     return to_dict(cfg)
-
-
-def replace_model(cfg: GennavConfig, **changes) -> GennavConfig:
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **changes))
 
 
 def config_with_overrides(base: str, path: str | Path | None = None, overrides: dict | None = None) -> GennavConfig:

@@ -177,18 +177,12 @@ def make_gennav(checkpoint: str | None = None, preset: str = "gennav", **kw) -> 
         raise
 
 
-def gennav_factory(preset: str):
-    def make(checkpoint: str | None = None, **kw):
-        return make_gennav(checkpoint, preset, **kw)
-    return make
-
-
 def bench_model(policy: GennavPolicy, n: int = 20, threads: int = 2, width: int = 640, height: int = 360,
                 seed: int = 0) -> dict:
     """ms per sample at batch 1 and batch 32 on synthetic frames (text embedding cached;
     the uncached text encoding time is reported separately), parameter counts. The
     means are the headline figures; the medians over calls (`*_p50`) are also given
-    because this shared 2-core machine's speed drifts during a run."""
+    because a machine's speed can drift during a run (cores shared with other work)."""
     from envs.spec import CameraSpec
     torch.set_num_threads(threads)
     rng = np.random.default_rng(seed)

@@ -222,7 +222,7 @@ def _targets(cfg: GennavConfig, store: Store, idx: np.ndarray) -> dict:
     if cfg.model.decoder == "pixel":
         w, h = cfg.model.input_size
         g = store["gt_small"][idx].astype(np.uint8)
-        g = np.stack([cv2.resize(x, (w // 4, h // 4), interpolation=cv2.INTER_AREA if False else cv2.INTER_LINEAR)
+        g = np.stack([cv2.resize(x, (w // 4, h // 4), interpolation=cv2.INTER_LINEAR)
                       for x in g]).astype(np.float32)
         t["mask"] = _t(g)[:, None]
     return t

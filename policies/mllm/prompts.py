@@ -40,7 +40,6 @@ POLYGON_PROMPT = (
 )
 
 PROMPTS = {"bbox": BBOX_PROMPT, "polygon": POLYGON_PROMPT}
-ANSWER_KEY = {"bbox": "bbox", "polygon": "polygon"}
 
 
 def prompt_text(fmt: str, instruction: str) -> str:

@@ -207,8 +207,8 @@ class PolicyServer:
 
     def serve_forever(self) -> None:
         """Serve until stopped, the event loop in a helper thread and the model in
-        this one: torch's CPU kernels ran about 2x slower here in a helper thread
-        than in the main thread (53 against 23 ms per GENNAV call)."""
+        this one: torch's CPU kernels run slower in a helper thread than in the
+        main thread (figures: docs/performance.md)."""
         self._jobs = queue.Queue()
         loop_thread = threading.Thread(target=self._run_loop, name="sim-eval-serve-io", daemon=True)
         loop_thread.start()
