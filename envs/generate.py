@@ -22,7 +22,7 @@ from envs.families.common import try_region
 from envs.instructions import Descriptor, matching_landmarks, render_instruction
 from envs.layout import curbside_landmark, fits, parking_landmark, random_layout
 from envs.scene import polygons_overlap, rect
-from envs.spec import CameraSpec, EgoSpec, GenerateSpec, LandmarkSpec, ScenarioSpec, TargetSpec
+from envs.spec import CameraSpec, EgoSpec, GenerateSpec, LandmarkSpec, PairSpec, ScenarioSpec, TargetSpec
 from envs.vocab import CATEGORIES, COLORS, RELATIONS
 
 CAMERA = CameraSpec()           # 1600x900, the paper's resolution
@@ -35,6 +35,7 @@ ABSENT_KINDS = ("absent_color", "absent_category", "wrong_side")
 NO_TARGET_KINDS = ABSENT_KINDS + ("near_miss", "behind_ego", "passes_out_of_view", "occluded")
 TARGET_TRIES = 60
 REACH_TRIES = 200
+PAIRED_TRIES = 200
 
 Accept = Callable[[ScenarioSpec], bool]
 
@@ -252,6 +253,77 @@ def no_target_episode(family: str, rng, kind: str, sid: str, seed: int) -> Scena
     text = render_instruction(None, rel, d, rng, "base", family)
     return ScenarioSpec(id=sid, family=family, seed=seed, camera=CAMERA, ego=EGO, landmarks=tuple(lms),
                         instruction=text, targets=(), max_steps=MAX_STEPS, type="no-target")
+
+
+# ------------------------------------------------------- paired counterfactuals
+
+PAIRED_DISTANCE_M = (15.0, 75.0)
+
+
+def paired_scene(family: str, rng, sid: str, seed: int) -> list[ScenarioSpec] | None:
+    """[target, attribute twin, relation twin] of one scene, or None if this draw
+    does not make them: the twins share everything but the instruction (and the
+    targets it implies); the attribute twin changes the landmark's colour to one
+    no landmark of that kind has (a no-target episode), the relation twin names
+    another relation to the same landmark."""
+    lms = random_layout(family, rng, s_range=S_RANGE)
+    if not lms:
+        return None
+    lm = lms[int(rng.integers(len(lms)))]
+    if lm.color is None:
+        return None
+    cands = [Descriptor(lm.category, lm.color), Descriptor(lm.category, lm.color, landmark_side(lm, family))]
+    d = next((c for c in (cands[i] for i in rng.permutation(2)) if matching_landmarks(c, lms) == [lm.id]), None)
+    if d is None:
+        return None
+    absent = [c for c in COLORS if c != lm.color and not matching_landmarks(replace(d, color=c), lms)]
+    if not absent:
+        return None
+    d_absent = replace(d, color=absent[int(rng.integers(len(absent)))])
+    base = ScenarioSpec(id=sid, family=family, seed=seed, camera=CAMERA, ego=EGO, landmarks=tuple(lms),
+                        instruction="x", max_steps=MAX_STEPS)
+    rels = []
+    for rel in shuffled_relations(rng):
+        tg = valid_targets(base, [lm.id], rel)
+        if tg is not None:
+            dist = region_distance(replace(base, targets=tuple(tg)))
+            if _min_distance(family, rel, PAIRED_DISTANCE_M[0]) <= dist <= PAIRED_DISTANCE_M[1]:
+                rels.append((rel, tg))
+        if len(rels) == 2:
+            break
+    if len(rels) < 2:
+        return None
+    (rel, tg), (rel2, tg2) = rels
+    text_seed = int(rng.integers(2**31))     # one phrasing draw for all three: the texts differ only in the slot
+
+    def text(relation: str, desc: Descriptor) -> str:
+        return render_instruction(None, relation, desc, np.random.default_rng(text_seed), "base", family)
+
+    target = replace(base, id=f"{sid}-target", instruction=text(rel, d), targets=tuple(tg), type="single-target",
+                     pair=PairSpec(sid, "target"))
+    attribute = replace(base, id=f"{sid}-attribute", instruction=text(rel, d_absent), targets=(), type="no-target",
+                        pair=PairSpec(sid, "attribute"))
+    relation = replace(base, id=f"{sid}-relation", instruction=text(rel2, d), targets=tuple(tg2),
+                       type="single-target", pair=PairSpec(sid, "relation"))
+    return [target, attribute, relation]
+
+
+def paired_episodes(name: str, scenes: int, seed: int, tries: int = PAIRED_TRIES) -> list[ScenarioSpec]:
+    """`scenes` paired scenes (curbside and parking 2:1), three episodes each, deterministic in `seed`."""
+    out: list[ScenarioSpec] = []
+    for i in range(scenes):
+        fam = "parking" if i % 3 == 2 else "curbside"
+        rng = np.random.default_rng([seed, i])
+        for _ in range(tries):
+            group = paired_scene(fam, rng, f"{name}-{i:03d}", int(seed * 1000 + i))
+            if group is not None:
+                for spec in group:
+                    family_module(spec.family).build_scene(spec)   # must lay out
+                out += group
+                break
+        else:
+            raise RuntimeError("could not draw a paired scene")
+    return out
 
 
 # ------------------------------------------------------------------ drawing

@@ -72,6 +72,18 @@ def test_draw_spec_retries_until_accepted_and_gives_up_after_its_tries():
         G.draw_spec(lambda: made[0], tries=3, accept=lambda s: False)
 
 
+def test_paired_scenes_are_three_twins_of_one_scene():
+    eps = G.paired_episodes("p", 3, 5)
+    assert [s.id for s in eps[:3]] == ["p-000-target", "p-000-attribute", "p-000-relation"]
+    assert [s.family for s in eps[::3]] == ["curbside", "curbside", "parking"]
+    for i in range(0, len(eps), 3):
+        t, a, r = eps[i:i + 3]
+        assert t.landmarks == a.landmarks == r.landmarks and len({t.instruction, a.instruction, r.instruction}) == 3
+        assert a.targets == () and [x.landmark for x in r.targets] == [x.landmark for x in t.targets]
+        assert r.targets[0].relation != t.targets[0].relation
+    assert G.paired_episodes("p", 3, 5) == eps
+
+
 def test_the_plans():
     assert len(G.smoke_plan(10)) == 10 and G.smoke_plan(12)[10] == G.smoke_plan(10)[0]
     mixed = G.mixed_plan(120)
