@@ -14,12 +14,12 @@ from typing import Any
 from envs.config import from_dict
 from envs.spec import ScenarioSpec
 from policies.base import Policy
+from envs.scenario_file import load_episodes  # noqa: F401 (sim_eval.run.load_episodes, the name callers use)
 from policies.registry import make_policy
 from sim_eval.backends.base import Job, PolicySpec, Worker
 from sim_eval.backends.local import InProcessBackend
 from sim_eval.closed_loop import LoopConfig, run_episode, scenario_type
 from sim_eval.draws import split_label
-from sim_eval.episodes import expand_generate, load_episodes  # noqa: F401 (sim_eval.run's names before the move)
 from sim_eval.failures import format_errors
 from sim_eval.metrics.intervals import fmt_ci
 from sim_eval.records import EpisodeRow

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from envs.errors import InputError
 from envs.safeload import LimitError, safe_yaml
-from sim_eval.episodes import load_episodes
+from envs.scenario_file import load_episodes
 from sim_eval.rows import (CLOSED, EXISTENCE, OPEN, RESULTS_FILE, RUN_INFO_FILE, SCENARIOS_FILE,  # noqa: F401
                            STATUSES, TYPES, read_run_info, row_polygons, row_problem, write_run_info)
 from sim_eval.runlog import parse_lines
