@@ -8,7 +8,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from envs.families import curbside, family_module, parking
+from envs.families import curbside, get_family, parking
 from envs.meshes import box_mesh, landmark_mesh
 from envs.render import _flatten, _Geometry, _ground_part, _mesh_part
 from envs.scene import Scene, TargetRegion
@@ -17,7 +17,7 @@ from envs.spec import ScenarioSpec
 
 @lru_cache(maxsize=None)
 def _ground(family: str):
-    return tuple(family_module(family)._ground())
+    return tuple(get_family(family).ground())
 
 
 @lru_cache(maxsize=None)
@@ -86,7 +86,7 @@ def fast_scene(spec: ScenarioSpec, placed=None) -> Scene:
     """The Scene `build_scene(spec)` makes, for specs this generator made
     (landmarks already known to fit; targets known valid): no O(n^2) checks,
     cached ground. `build_scene` stays the validating path (tests compare)."""
-    mod = family_module(spec.family)
+    mod = get_family(spec.family)
     if placed is None:
         placed = [mod.place_landmark(i, lm, "") for i, lm in enumerate(spec.landmarks)]
     by_id = {p.id: p for p in placed}

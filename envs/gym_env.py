@@ -5,11 +5,18 @@ Action: continuous [acceleration, steering] in [-1, 1] (highway-env's
 ContinuousAction scaling). `info` carries the full ground truth of the frame
 (depth, road mask, instances, landmark table, target regions and masks) and
 the ego state. Reset takes `options={"scenario": ScenarioSpec | dict}`; without
-one, a random single-target scene is drawn from the seed.
+one, a random single-target scene is drawn from the seed. Frames are rendered
+with the scenario's camera and appearance.
+
+`observe=False` makes reset and step return only the instruction and only the
+ego state in `info`: for a caller that renders what it reads itself with
+`render_frame(needs)` (the closed-loop harness steps this env that way, so it
+measures what `gym.make` gives).
 """
 from __future__ import annotations
 
 import string
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -18,10 +25,9 @@ from gymnasium import spaces
 
 from envs.errors import InputError
 from envs.config import from_dict
-from envs.families import family_module
-from envs.highway import WORLDS
+from envs.families import get_family, make_world
 from envs.layout import random_layout
-from envs.render import Frame, Mover, Renderer
+from envs.render import ALL, Frame, Mover, Needs, Renderer
 from envs.scene import Scene
 from envs.spec import CameraSpec, ScenarioSpec, TargetSpec
 
@@ -32,7 +38,7 @@ MAX_INSTRUCTION = 500
 def default_scenario(family: str, seed: int, camera: CameraSpec) -> ScenarioSpec:
     """A random single-target scenario: a random layout and one landmark's region."""
     rng = np.random.default_rng([seed, 7])
-    mod = family_module(family)
+    build_scene = get_family(family).build_scene
     for _ in range(100):
         lms = random_layout(family, rng)
         order = rng.permutation(len(lms))
@@ -43,7 +49,7 @@ def default_scenario(family: str, seed: int, camera: CameraSpec) -> ScenarioSpec
                                     landmarks=tuple(lms), targets=(TargetSpec(rel, lm.id),),
                                     instruction=f"Stop {rel.replace('_', ' ')} the {lm.color} {lm.category}.")
                 try:
-                    mod.build_scene(spec)
+                    build_scene(spec, "")
                     return spec
                 except ValueError:
                     continue
@@ -69,19 +75,26 @@ class GroundingDriveEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(self, family: str = "curbside", camera: CameraSpec | dict | None = None,
-                 render_mode: str | None = "rgb_array", max_steps: int | None = None):
-        family_module(family)  # validates the name
+                 render_mode: str | None = "rgb_array", max_steps: int | None = None, observe: bool = True,
+                 reuse_frame_buffers: bool = False):
+        """`observe`: render the observation and the info's ground truth at
+        every reset and step (False: see the module docstring).
+        `reuse_frame_buffers`: every frame's arrays live in the same buffers,
+        overwritten by the next render (envs.render.Renderer)."""
+        get_family(family)  # validates the name
         self.family = family
-        self.camera_spec = from_dict(CameraSpec, camera or {}, "camera")
+        self.camera_spec = camera if isinstance(camera, CameraSpec) else from_dict(CameraSpec, camera or {}, "camera")
         self.render_mode = render_mode
         self.max_steps = max_steps
+        self.observe = bool(observe)
+        self.reuse_frame_buffers = bool(reuse_frame_buffers)
         H, W = self.camera_spec.height, self.camera_spec.width
-        self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 255, (H, W, 3), np.uint8),
-            "instruction": spaces.Text(MAX_INSTRUCTION, min_length=0, charset=INSTRUCTION_CHARSET),
-        })
+        text = spaces.Text(MAX_INSTRUCTION, min_length=0, charset=INSTRUCTION_CHARSET)
+        self.observation_space = spaces.Dict(
+            {"image": spaces.Box(0, 255, (H, W, 3), np.uint8), "instruction": text} if self.observe
+            else {"instruction": text})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self._renderer = Renderer(self.camera_spec)
+        self._renderer: Renderer | None = None
         self.scenario: ScenarioSpec | None = None
         self.scene: Scene | None = None
         self.world = None
@@ -104,12 +117,14 @@ class GroundingDriveEnv(gym.Env):
         if scenario.family != self.family:
             raise InputError(f"scenario {scenario.id!r} is of family {scenario.family!r}; this env is {self.family!r}")
         if scenario.camera != self.camera_spec:
-            scenario = _with_camera(scenario, self.camera_spec)
+            scenario = replace(scenario, camera=self.camera_spec)
+        self.close()
         self.scenario = scenario
-        self.scene = family_module(self.family).build_scene(scenario, "scenario")
-        rng = np.random.default_rng([scenario.seed, 11])
-        self.world = WORLDS[self.family](self.scene, rng, render_mode="rgb_array")
-        self.world.reset(seed=int(scenario.seed))
+        self.scene = get_family(self.family).build_scene(scenario, "scenario")
+        self.world = make_world(scenario, self.scene, render_mode="rgb_array")
+        self._renderer = Renderer(scenario.camera, reuse_buffers=self.reuse_frame_buffers,
+                                  appearance=scenario.appearance)
+        self._frame = None
         self._steps = 0
         return self._observe(), self._info()
 
@@ -124,7 +139,9 @@ class GroundingDriveEnv(gym.Env):
         return obs, 0.0, terminated, truncated, self._info()
 
     def render(self):
-        return None if self._frame is None else self._frame.rgb
+        if self._frame is None:
+            return None if self.world is None else self.render_frame().rgb
+        return self._frame.rgb
 
     def close(self):
         if self.world is not None:
@@ -132,6 +149,11 @@ class GroundingDriveEnv(gym.Env):
         self.world = None
 
     # -- helpers ----------------------------------------------------------
+    @property
+    def renderer(self) -> Renderer | None:
+        """The renderer of the current scenario (its camera and appearance)."""
+        return self._renderer
+
     @property
     def frame(self) -> Frame | None:
         """The last rendered Frame (all ground truth as objects)."""
@@ -144,17 +166,20 @@ class GroundingDriveEnv(gym.Env):
     def movers(self) -> list[Mover]:
         return movers_of(self.world)
 
-    def render_frame(self) -> Frame:
+    def render_frame(self, needs: Needs = ALL) -> Frame:
+        """The camera frame now; `needs` says which buffers the caller reads."""
         x, y, h, _ = self.ego_state()
-        return self._renderer.render(self.scene, (x, y, h), self.movers())
+        return self._renderer.render(self.scene, (x, y, h), self.movers(), needs=needs)
 
     def _observe(self):
+        if not self.observe:
+            return {"instruction": self.scenario.instruction}
         self._frame = self.render_frame()
         return {"image": self._frame.rgb, "instruction": self.scenario.instruction}
 
     def _info(self) -> dict:
         x, y, h, v = self.ego_state()
-        info = frame_info(self._frame)
+        info = frame_info(self._frame) if self.observe else {}
         info.update({"ego": {"x": x, "y": y, "heading": h, "speed": v},
                      "crashed": bool(self.world.vehicle.crashed), "scenario_id": self.scenario.id})
         return info
@@ -174,8 +199,3 @@ def movers_of(world) -> list[Mover]:
         out.append(Mover(float(v.position[0]), float(v.position[1]), float(v.heading), "car",
                          getattr(v, "traffic_color", "silver")))
     return out
-
-
-def _with_camera(spec: ScenarioSpec, camera: CameraSpec) -> ScenarioSpec:
-    from dataclasses import replace
-    return replace(spec, camera=camera)

@@ -4,6 +4,8 @@ bicycle, continuous actions), parked landmarks as obstacles, traffic.
 `CurbsideWorld` subclasses highway-env's AbstractEnv; `ParkingWorld` subclasses
 its ParkingEnv (rows of bays, an aisle), replacing the road with the scene's
 bays and keeping highway-env's goal marker (never drawn by our camera).
+Each family names its world class (`Family.world`); build one from a scenario
+with `envs.families.make_world`.
 """
 from __future__ import annotations
 
@@ -197,7 +199,7 @@ class ParkingWorld(_SceneWorld, ParkingEnv):
         net = RoadNetwork()
         lt = (LineType.CONTINUOUS, LineType.CONTINUOUS)
         for i in range(pk.N_SPOTS):
-            x = pk.X0 + (i + 0.5) * pk.SPOT_W
+            x = pk.bay_center_x(i)
             y0, y1 = pk.AISLE_HALF, pk.AISLE_HALF + pk.SPOT_D
             net.add_lane("a", "b", StraightLane([x, y0], [x, y1], width=pk.SPOT_W, line_types=lt))
             net.add_lane("b", "c", StraightLane([x, -y0], [x, -y1], width=pk.SPOT_W, line_types=lt))
@@ -219,6 +221,3 @@ class ParkingWorld(_SceneWorld, ParkingEnv):
             ego.goal = Landmark(self.road, [pk.X_MAX + 100.0, 0.0], heading=0.0)
         self.road.objects.append(ego.goal)
         _obstacles(self, self.scene)
-
-
-WORLDS = {"curbside": CurbsideWorld, "parking": ParkingWorld}

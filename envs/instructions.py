@@ -33,6 +33,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from envs.errors import InputError
+from envs.families.parking import bay_center_x
 from envs.fastrng import pick
 from envs.vocab import CATEGORIES, COLORS, DEFAULT_PLACE, RELATIONS, SIDES, VEHICLE_CATEGORIES
 
@@ -468,8 +469,6 @@ class LandmarkFacts:
 
 def landmark_facts(lm) -> LandmarkFacts:
     """From a LandmarkSpec, PlacedLandmark, LandmarkView or an annotation row (dict)."""
-    from envs.families import parking  # envs-internal, lazy to keep import light
-
     if isinstance(lm, dict):
         get = lm.get
     else:
@@ -490,7 +489,7 @@ def landmark_facts(lm) -> LandmarkFacts:
         elif get("s_m") is not None:
             x = get("s_m")
         elif spot is not None:
-            x = parking.X0 + (int(spot[1]) + 0.5) * parking.SPOT_W
+            x = bay_center_x(int(spot[1]))   # a spot is a parking bay
         else:
             x = 0.0
     cat = get("category")

@@ -1,15 +1,16 @@
-"""Gymnasium registration of sim-eval's environments (lazy entry points)."""
+"""Gymnasium registration of sim-eval's environments: one id per registered
+family (`Family.env_id`), with lazy entry points."""
 from __future__ import annotations
 
 import gymnasium as gym
 
-ENV_IDS = {"sim_eval/Curbside-v0": "curbside", "sim_eval/Parking-v0": "parking"}
+from envs.families import FAMILIES
 
 
 def register_envs() -> list[str]:
-    """Register every sim-eval env id with Gymnasium (idempotent)."""
-    for env_id, family in ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(env_id, entry_point="envs.gym_env:GroundingDriveEnv",
-                         kwargs={"family": family}, max_episode_steps=None)
-    return list(ENV_IDS)
+    """Register every family's env id with Gymnasium (idempotent); the ids."""
+    for family in FAMILIES.values():
+        if family.env_id not in gym.registry:
+            gym.register(family.env_id, entry_point="envs.gym_env:GroundingDriveEnv",
+                         kwargs={"family": family.name}, max_episode_steps=None)
+    return [f.env_id for f in FAMILIES.values()]

@@ -9,7 +9,7 @@ import numpy as np
 
 from envs import fastrng, raster
 from envs.camera import NEAR_M, Camera
-from envs.families import curbside, family_module, parking
+from envs.families import curbside, get_family, parking
 from envs.families.common import REGION_CLEARANCE_M
 from envs.instructions import (PEOPLE, Descriptor, LandmarkFacts, attribute_differences, landmark_facts, landmark_place,
                                matching_landmarks)
@@ -60,7 +60,7 @@ class _Occupancy:
 
     def __init__(self, family: str):
         self.family = family
-        self.mod = family_module(family)
+        self.mod = get_family(family)
         self.fps: list[tuple[np.ndarray, tuple, bool]] = []
         self.spots: set = set()
 
@@ -215,7 +215,7 @@ class _Layout:
     def __init__(self, family: str, specs, view: _View):
         """`specs`: LandmarkSpecs, or (spec, PlacedLandmark, footprint entry) triples."""
         self.family = family
-        self.mod = family_module(family)
+        self.mod = get_family(family)
         self.view = view
         self.specs: list[LandmarkSpec] = []
         self.placed = []
@@ -365,8 +365,8 @@ def _new_landmark(lay: _Layout, rng: np.random.Generator, category: str, color: 
         else:
             row = 1 if side == "right" else 0
             ex = view.C[0]
-            lo = max(0, int((ex + 6.0 - parking.X0) // parking.SPOT_W))
-            hi = min(parking.N_SPOTS - 1, int((ex + 34.0 - parking.X0) // parking.SPOT_W))
+            lo = max(0, parking.bay_index_at(ex + 6.0))
+            hi = min(parking.N_SPOTS - 1, parking.bay_index_at(ex + 34.0))
             if hi < lo:
                 return None
             spec = LandmarkSpec(id=lid, category=category, color=color, spot=(row, int(rng.integers(lo, hi + 1))))

@@ -49,7 +49,7 @@ import numpy as np
 from envs.errors import InputError
 from envs import fastrng
 from envs.camera import Camera
-from envs.families import family_module
+from envs.families import get_family
 from envs.fast_scene import ego_start, fast_scene, scene_geometry
 from envs.instructions import attribute_differences, compose_instruction, matching_landmarks, parse_instruction
 from envs.render import Renderer
@@ -295,7 +295,7 @@ class SampleGenerator:
         self.mix = check_mix(mix)
         self.family_mix = dict(family_mix or FAMILY_MIX)
         for f in self.family_mix:
-            family_module(f)
+            get_family(f)
         self.renderer = Renderer(self.camera, reuse_buffers=True)
         self.attempts = 0      # total attempts (for diagnostics)
 

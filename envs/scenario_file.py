@@ -24,7 +24,7 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from envs.config import ConfigError, at, from_dict
-from envs.families import FAMILY_MODULES, family_module
+from envs.families import get_family
 from envs.safeload import LimitedLoader, LimitError, check_yaml_events, check_yaml_nodes, safe_json
 from envs.spec import GenerateSpec, ScenarioSpec
 
@@ -217,15 +217,19 @@ def _scenario(index: int, item: Any) -> ScenarioSpec:
         if spec.type != expected:
             raise ConfigError(at(path, "type"),
                               f"{spec.type!r} does not match {n} target{'s' if n != 1 else ''}; allowed: {expected}")
-    if spec.family not in FAMILY_MODULES:  # spec validation already names the vocabulary
-        raise ConfigError(at(path, "family"), f"{spec.family!r} is not allowed; allowed: {', '.join(FAMILY_MODULES)}")
-    family_module(spec.family).build_scene(spec, path)  # LayoutError (a ConfigError) if it cannot be laid out
+    get_family(spec.family, path).build_scene(spec, path)  # LayoutError (a ConfigError) if it cannot be laid out
     return spec
+
+
+def _generate_block(item: Mapping, path: str) -> GenerateSpec:
+    block = from_dict(GenerateSpec, item, path)
+    get_family(block.family, path)
+    return block
 
 
 def _generate_blocks(value: Any) -> tuple[GenerateSpec, ...]:
     if isinstance(value, Mapping):
-        return (from_dict(GenerateSpec, value, "generate"),)
+        return (_generate_block(value, "generate"),)
     if isinstance(value, list):
         if not value:
             raise ConfigError("generate", "is an empty list; allowed: a mapping or a non-empty list of mappings")
@@ -233,7 +237,7 @@ def _generate_blocks(value: Any) -> tuple[GenerateSpec, ...]:
         for i, item in enumerate(value):
             if not isinstance(item, Mapping):
                 raise ConfigError(f"generate[{i}]", f"expected a mapping, got {item!r}")
-            blocks.append(from_dict(GenerateSpec, item, f"generate[{i}]"))
+            blocks.append(_generate_block(item, f"generate[{i}]"))
         return tuple(blocks)
     raise ConfigError("generate", f"expected a mapping or a list of mappings, got {value!r}")
 

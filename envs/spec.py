@@ -10,7 +10,7 @@ from typing import Literal
 
 from envs.appearance import Appearance
 from envs.config import ConfigError, check_range
-from envs.vocab import CATEGORIES, COLORS, FAMILIES, PLACES, RELATIONS, SIDES
+from envs.vocab import CATEGORIES, COLORS, PLACES, RELATIONS, SIDES
 
 MAX_GENERATE_COUNT = 10_000   # episodes of one `generate:` block (a suite is run, not stored, so keep it runnable)
 
@@ -116,7 +116,7 @@ class PairSpec:
 @dataclass(frozen=True)
 class ScenarioSpec:
     id: str
-    family: str
+    family: str      # a registered family (checked where it is used: envs.families.get_family)
     seed: int = 0
     camera: CameraSpec = field(default_factory=CameraSpec)
     ego: EgoSpec = field(default_factory=EgoSpec)
@@ -130,7 +130,6 @@ class ScenarioSpec:
     appearance: Appearance | None = None   # time of day, fog, rain, glare (envs.appearance); None: clear day
 
     def _validate(self, path: str) -> None:
-        _choice(path, "family", self.family, FAMILIES)
         check_range(path, "max_steps", self.max_steps, 1, 10000)
         check_range(path, "seed", self.seed, 0, 2**32 - 1)
         _choice(path, "type", self.type, ("no-target", "single-target", "multi-target"))
@@ -146,7 +145,7 @@ class ScenarioSpec:
 
 @dataclass(frozen=True)
 class GenerateSpec:
-    family: str
+    family: str      # a registered family (checked where it is used: envs.families.get_family)
     count: int
     seed: int = 0
     mix: dict[str, float] = field(
@@ -157,7 +156,6 @@ class GenerateSpec:
     max_steps: int = 150
 
     def _validate(self, path: str) -> None:
-        _choice(path, "family", self.family, FAMILIES)
         check_range(path, "count", self.count, 1, MAX_GENERATE_COUNT)
         allowed = ("no-target", "single-target", "multi-target")
         for key, value in self.mix.items():

@@ -1,8 +1,8 @@
-"""The closed vocabulary of the simulated world: families, landmark categories,
-colours, relations, and the physical size of each category."""
+"""The closed vocabulary of the simulated world: landmark categories, colours,
+relations, and the physical size of each category. (The families are the
+registered ones: envs.families.FAMILIES.)"""
 from __future__ import annotations
 
-FAMILIES = ("curbside", "parking")
 CATEGORIES = ("car", "truck", "bus", "van", "pedestrian", "cyclist", "cone")
 VEHICLE_CATEGORIES = ("car", "truck", "bus", "van")
 COLORS = ("red", "blue", "white", "black", "silver", "yellow", "green")

@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.config import from_dict
-from envs.families import family_module
-from envs.highway import WORLDS
+from envs.families import make_world
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
@@ -45,9 +44,8 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
     _single_thread()
     out: dict = {"frames": frames}
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
-    scene = family_module("curbside").build_scene(spec)
-    world = WORLDS["curbside"](scene, np.random.default_rng(0), render_mode="rgb_array")
-    world.reset(seed=0)
+    world = make_world(spec, render_mode="rgb_array")
+    scene = world.scene
     states = []
     step_ms = []
     for _ in range(frames):

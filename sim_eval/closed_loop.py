@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
+import gymnasium as gym
 import numpy as np
 
 from envs.config import ConfigError
-from envs.families import family_module
-from envs.gym_env import movers_of
-from envs.highway import WORLDS
-from envs.render import Renderer
+from envs.families import get_family
+from envs.registration import register_envs
 from envs.spec import ScenarioSpec
 from policies.base import Policy
 from policies.controller import ControllerConfig, GoalController
@@ -101,166 +100,245 @@ def _checked(pred):
     return pred
 
 
+@dataclass
+class _Episode:
+    """What one episode carries between its steps: the env and what the loop
+    built around it, and what it has recorded so far."""
+
+    spec: ScenarioSpec
+    policy: Policy
+    cfg: LoopConfig
+    pool: object
+    clock: PhaseClock
+    row: dict
+    etype: str
+    env: gym.Env = None
+    scene: object = None
+    renderer: object = None
+    dt: float = 0.0
+    ctrl: GoalController = None
+    stressor: Stressor | None = None
+    decoy: object = None
+    pview: object = None
+    needs: object = None
+    last_x: float = 0.0
+    frames: list = field(default_factory=list)
+    goal_trace: list = field(default_factory=list)
+    trajectory: list = field(default_factory=list)
+    outcome: str | None = None
+    status: str = "ok"
+    error: str | None = None
+    calls: int = 0                      # policy calls made
+    errors_by_class: dict = field(default_factory=dict)   # failed calls by reason class
+    first_failure: tuple | None = None  # (class, message) of the first failed call
+    hard: bool = False                  # a call raised: the episode ended there
+    t_goal: float | None = None
+    commit_step: int | None = None      # the control step the controller committed (latched)
+
+    @property
+    def world(self):
+        return self.env.unwrapped.world
+
+
 def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig(), pool=None) -> dict:
     """One episode; returns its row (never raises for policy or simulation faults)."""
     clock = PhaseClock()
-    etype = scenario_type(spec)
-    row = {"id": spec.id, "family": spec.family, "type": etype, "instruction": spec.instruction,
-           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth),
-           "stress": list(cfg.stress)}
-    if spec.pair is not None:
-        row["pair"] = {"id": spec.pair.id, "role": spec.pair.role}
+    row = _row_start(spec, policy, cfg)
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
+    ep = _Episode(spec, policy, cfg, pool, clock, row, scenario_type(spec))
     try:
-        family = family_module(spec.family)
-        scene = family.build_scene(spec)
-        world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]))
-        world.reset(seed=int(spec.seed))
-        clock.lap("sim")
-        renderer = Renderer(spec.camera, reuse_buffers=True, appearance=spec.appearance)
-        row.update(row_fields(scene, spec.camera, spec.ego.speed_mps, renderer))   # sim_eval.solvability
-        clock.lap("render")
+        _set_up(ep)
     except Exception as exc:
         clock.lap("sim")
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
                 "frames": [], **clock.fields()}
-    dt = 1.0 / world.config["policy_frequency"]
-    ctrl = GoalController(spec.camera, cfg.controller, dt)
-    ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading, bays=family.HAS_BAYS)
-    policy.reset()
-    stressor = Stressor(cfg.stress, spec.id, spec.camera.fov_deg) if cfg.stress else None
-    decoy = decoy_frame_fn(spec) if stressor is not None and stressor.stress.has("shuffled_image") else None
-    if stressor is not None and stressor.instruction(spec.instruction) != spec.instruction:
-        row["policy_instruction"] = stressor.instruction(spec.instruction)
-    pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
-    needs = loop_needs(policy.requirements, ctrl, spec.camera.height, spec.camera.width, pview is not None)
-    clock.lap("control")
-    frames = []
-    goal_trace = []
-    trajectory = []
-    outcome = None
-    status, error = "ok", None
-    calls, errors_by_class = 0, {}      # policy calls made, failed ones by reason class
-    first_failure = None                # (class, message) of the first failed call
-    hard = False                        # a call raised: the episode ended there
-    last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])
-    t_goal = None
-    commit_step = None                  # the control step the controller committed (latched)
+    _set_up_control(ep)
     step = 0
     for step in range(spec.max_steps):
         clock.lap("sim")                # the outcome checks of the last step
-        v = world.vehicle
-        ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
-        speed = float(v.speed)
-        trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
-        if step % cfg.ground_every == 0 and not ctrl.state.latched:
-            movers = movers_of(world)
-            frame = renderer.render(scene, ego, movers, needs=needs)
-            prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if pview is None else \
-                pview.render(scene, ego, movers)
-            present = frame.present_regions
-            gt_polys = [p for r in present for p in r.visible_polygons()]
-            sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
-                                pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
-                                min((r.distance_m for r in present), default=None),
-                                amodal_polygons(frame) if policy.requirements.ground_truth else None)
-            if stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
-                yaw_rate = _yaw_rate(trajectory, dt)
-                sample = stressor.sample(sample, step, Motion(abs(speed), yaw_rate), decoy, phase_m=ego[0])
-            obs, sx, sy = make_observation(sample, policy)
-            clock.lap("render")
-            calls += 1
-            try:
-                pred = _checked(_call(policy, obs, cfg.policy_timeout_s, pool))
-                if sx != 1.0 or sy != 1.0:
-                    pred = pred.scaled(sx, sy)
-            except Exception as exc:
-                clock.lap("policy")
-                cls = classify_exception(exc)
-                errors_by_class[cls] = errors_by_class.get(cls, 0) + 1
-                first_failure = first_failure or (cls, f"{type(exc).__name__}: {exc}")
-                hard = True
-                break
-            failed = meta_error(pred)       # answered (as no-target) but the call failed: counted, scored as is
-            if failed is not None:
-                errors_by_class[failed] = errors_by_class.get(failed, 0) + 1
-                meta = pred.meta or {}
-                first_failure = first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
-                                                              or failed))
-            policy_ms = clock.lap("policy")
-            fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
-            frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
-                           "exist_prob": round(float(pred.exist_prob), 4),
-                           "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
-                           "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
-                           "distance_m": sample.distance_m, "ms": round(policy_ms, 3),
-                           "pred_polygons": row_polygons(pred.polygons), "error": failed})
-            if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
-                frames[-1]["server_ms"] = pred.meta["server_ms"]
-            clock.lap("scoring")
-            ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob),
-                         depth=frame.depth)
-            frames[-1]["ctrl"] = ctrl.phase              # the controller's state after this grounding
-            if ctrl.state.goal is not None:
-                goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
-        action = ctrl.act(ego, speed)
-        if commit_step is None and ctrl.state.latched:
-            commit_step = step
-        clock.lap("control")
-        try:
-            world.advance(action)
-        except Exception as exc:
-            status, error = "sim_error", f"{type(exc).__name__}: {exc}"
-            clock.lap("sim")
-            break
-        clock.lap("sim")
-        v = world.vehicle
-        pos = np.array(v.position, dtype=float)
-        if v.crashed:
-            outcome = "collision"
-            break
-        if not scene.is_road(pos):
-            outcome = "offroad"
-            break
-        if ctrl.arrived and abs(v.speed) < STOP_SPEED:
-            inside = any(r.contains(pos) for r in scene.regions)
-            if etype == "no-target":
-                outcome = "false_stop"
-            else:
-                outcome = "success" if inside else "wrong_stop"
-                if inside:
-                    t_goal = (step + 1) * dt
-            break
-        if ctrl.declined and pos[0] > last_x + cfg.pass_margin_m:
-            outcome = "declined" if etype == "no-target" else "missed"
+        ego, speed = _pose(ep)
+        if step % cfg.ground_every == 0 and not ep.ctrl.state.latched and not _ground(ep, step, ego, speed):
+            break                       # the policy call raised: the episode ends here
+        if not _control_step(ep, step, ego, speed):
+            break                       # the simulation raised
+        ep.outcome = _stop_outcome(ep, step)
+        if ep.outcome is not None:
             break
     else:
-        if ctrl.declined:
-            outcome = "declined" if etype == "no-target" else "missed"
-        else:
-            outcome = "timeout"
-    v = world.vehicle
+        ep.outcome = ("declined" if ep.etype == "no-target" else "missed") if ep.ctrl.declined else "timeout"
+    return _finish(ep, step)
+
+
+def _row_start(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig) -> dict:
+    """The row's identity fields, known before the episode runs."""
+    row = {"id": spec.id, "family": spec.family, "type": scenario_type(spec), "instruction": spec.instruction,
+           "seed": spec.seed, "policy": policy.name, "reads_ground_truth": bool(policy.requirements.ground_truth),
+           "stress": list(cfg.stress)}
+    if spec.pair is not None:
+        row["pair"] = {"id": spec.pair.id, "role": spec.pair.role}
+    return row
+
+
+def _set_up(ep: _Episode) -> None:
+    """The family's Gymnasium env, reset to the scenario (no observation: the
+    loop renders only what it reads), and the solvability fields of the row."""
+    spec = ep.spec
+    register_envs()
+    ep.env = gym.make(get_family(spec.family).env_id, camera=spec.camera, observe=False, reuse_frame_buffers=True)
+    ep.env.reset(seed=int(spec.seed), options={"scenario": spec})
+    env = ep.env.unwrapped
+    ep.scene, ep.renderer = env.scene, env.renderer
+    ep.clock.lap("sim")
+    ep.row.update(row_fields(ep.scene, spec.camera, spec.ego.speed_mps, ep.renderer))   # sim_eval.solvability
+    ep.clock.lap("render")
+
+
+def _set_up_control(ep: _Episode) -> None:
+    """The controller, the policy's reset, the stress conditions and what each frame must render."""
+    spec, cfg, scene, policy = ep.spec, ep.cfg, ep.scene, ep.policy
+    ep.dt = 1.0 / ep.world.config["policy_frequency"]
+    ep.ctrl = GoalController(spec.camera, cfg.controller, ep.dt)
+    ep.ctrl.reset(lane_y=scene.ego_start[1], road_heading=scene.road_heading,
+                  bays=get_family(spec.family).has_bays)
+    policy.reset()
+    ep.stressor = Stressor(cfg.stress, spec.id, spec.camera.fov_deg) if cfg.stress else None
+    if ep.stressor is not None and ep.stressor.stress.has("shuffled_image"):
+        ep.decoy = decoy_frame_fn(spec)
+    if ep.stressor is not None and ep.stressor.instruction(spec.instruction) != spec.instruction:
+        ep.row["policy_instruction"] = ep.stressor.instruction(spec.instruction)
+    ep.pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
+    ep.needs = loop_needs(policy.requirements, ep.ctrl, spec.camera.height, spec.camera.width, ep.pview is not None)
+    ep.last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])
+    ep.clock.lap("control")
+
+
+def _pose(ep: _Episode) -> tuple[tuple[float, float, float], float]:
+    """The ego's pose and speed now, recorded in the trajectory."""
+    v = ep.world.vehicle
+    ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
+    speed = float(v.speed)
+    ep.trajectory.append([round(ego[0], 3), round(ego[1], 3), round(ego[2], 4), round(speed, 3)])
+    return ego, speed
+
+
+def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
+    """One grounding: render, ask the policy, score its answer against the
+    frame's ground truth, update the controller. False if the call raised."""
+    spec, policy, clock, scene = ep.spec, ep.policy, ep.clock, ep.scene
+    movers = ep.env.unwrapped.movers()
+    frame = ep.renderer.render(scene, ego, movers, needs=ep.needs)
+    prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if ep.pview is None else \
+        ep.pview.render(scene, ego, movers)
+    present = frame.present_regions
+    gt_polys = [p for r in present for p in r.visible_polygons()]
+    sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
+                        pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
+                        min((r.distance_m for r in present), default=None),
+                        amodal_polygons(frame) if policy.requirements.ground_truth else None)
+    if ep.stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
+        yaw_rate = _yaw_rate(ep.trajectory, ep.dt)
+        sample = ep.stressor.sample(sample, step, Motion(abs(speed), yaw_rate), ep.decoy, phase_m=ego[0])
+    obs, sx, sy = make_observation(sample, policy)
+    clock.lap("render")
+    ep.calls += 1
+    try:
+        pred = _checked(_call(policy, obs, ep.cfg.policy_timeout_s, ep.pool))
+        if sx != 1.0 or sy != 1.0:
+            pred = pred.scaled(sx, sy)
+    except Exception as exc:
+        clock.lap("policy")
+        cls = classify_exception(exc)
+        ep.errors_by_class[cls] = ep.errors_by_class.get(cls, 0) + 1
+        ep.first_failure = ep.first_failure or (cls, f"{type(exc).__name__}: {exc}")
+        ep.hard = True
+        return False
+    failed = meta_error(pred)       # answered (as no-target) but the call failed: counted, scored as is
+    if failed is not None:
+        ep.errors_by_class[failed] = ep.errors_by_class.get(failed, 0) + 1
+        meta = pred.meta or {}
+        ep.first_failure = ep.first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
+                                                            or failed))
+    policy_ms = clock.lap("policy")
+    fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
+    ep.frames.append({"step": step, "gt_type": frame.frame_type, "pred_exists": fields["pred_exists"],
+                      "exist_prob": round(float(pred.exist_prob), 4),
+                      "iou": round(fields["iou"], 5), "intersection": fields["intersection"],
+                      "union": fields["union"], "outcome": fields["outcome"], "invalid": fields["invalid"],
+                      "distance_m": sample.distance_m, "ms": round(policy_ms, 3),
+                      "pred_polygons": row_polygons(pred.polygons), "error": failed})
+    if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
+        ep.frames[-1]["server_ms"] = pred.meta["server_ms"]
+    clock.lap("scoring")
+    ctrl = ep.ctrl
+    ctrl.observe(ego, fields["pred_exists"], list(pred.polygons or []), float(pred.exist_prob), depth=frame.depth)
+    ep.frames[-1]["ctrl"] = ctrl.phase              # the controller's state after this grounding
+    if ctrl.state.goal is not None:
+        ep.goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
+    return True
+
+
+def _control_step(ep: _Episode, step: int, ego, speed: float) -> bool:
+    """The controller's action, one env step. False if the simulation raised."""
+    action = ep.ctrl.act(ego, speed)
+    if ep.commit_step is None and ep.ctrl.state.latched:
+        ep.commit_step = step
+    ep.clock.lap("control")
+    try:
+        ep.env.step(action)
+    except Exception as exc:
+        ep.status, ep.error = "sim_error", f"{type(exc).__name__}: {exc}"
+        ep.clock.lap("sim")
+        return False
+    ep.clock.lap("sim")
+    return True
+
+
+def _stop_outcome(ep: _Episode, step: int) -> str | None:
+    """How the episode ended at this step (docs/closed-loop.md), or None if it goes on."""
+    v = ep.world.vehicle
+    pos = np.array(v.position, dtype=float)
+    if v.crashed:
+        return "collision"
+    if not ep.scene.is_road(pos):
+        return "offroad"
+    if ep.ctrl.arrived and abs(v.speed) < STOP_SPEED:
+        if ep.etype == "no-target":
+            return "false_stop"
+        if any(r.contains(pos) for r in ep.scene.regions):
+            ep.t_goal = (step + 1) * ep.dt
+            return "success"
+        return "wrong_stop"
+    if ep.ctrl.declined and pos[0] > ep.last_x + ep.cfg.pass_margin_m:
+        return "declined" if ep.etype == "no-target" else "missed"
+    return None
+
+
+def _finish(ep: _Episode, step: int) -> dict:
+    """Close the env and complete the row: status, counts, final state, traces, temporal metrics, timings."""
+    scene, clock, row, dt = ep.scene, ep.clock, ep.row, ep.dt
+    v = ep.world.vehicle
     pos = np.array(v.position, dtype=float)
     final_d = min((float(np.hypot(*(r.center - pos))) for r in scene.regions), default=None)
-    world.close()
+    ep.env.close()
     clock.lap("sim")
-    error_class = None
-    if first_failure is not None and status == "ok":
-        status, (error_class, error) = "policy_error", first_failure
+    status, error, error_class = ep.status, ep.error, None
+    if ep.first_failure is not None and status == "ok":
+        status, (error_class, error) = "policy_error", ep.first_failure
     row.update({
         "status": status, "error": error, "error_class": error_class,
-        "outcome": outcome if status == "ok" or (status == "policy_error" and not hard) else None,
-        "policy_calls": calls, "failed_calls": sum(errors_by_class.values()), "error_classes": errors_by_class,
-        "steps": step + 1, "sim_time_s": round((step + 1) * dt, 3), "time_to_goal_s": t_goal,
+        "outcome": ep.outcome if status == "ok" or (status == "policy_error" and not ep.hard) else None,
+        "policy_calls": ep.calls, "failed_calls": sum(ep.errors_by_class.values()),
+        "error_classes": ep.errors_by_class,
+        "steps": step + 1, "sim_time_s": round((step + 1) * dt, 3), "time_to_goal_s": ep.t_goal,
         "final_distance_m": None if final_d is None else round(final_d, 3),
         "final_speed_mps": round(float(v.speed), 3), "crashed": bool(v.crashed),
         "target_distance_m": _initial_target_distance(scene),
-        "frames": frames, "goal_trace": goal_trace, "trajectory": trajectory,
-        "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions], "commit_step": commit_step,
+        "frames": ep.frames, "goal_trace": ep.goal_trace, "trajectory": ep.trajectory,
+        "regions": [np.round(r.polygon, 3).tolist() for r in scene.regions], "commit_step": ep.commit_step,
     })
-    row["temporal"] = episode_temporal(frames, trajectory, goal_trace, row["regions"], spec.camera, commit_step,
-                                       dt, etype == "no-target").to_dict()
+    row["temporal"] = episode_temporal(ep.frames, ep.trajectory, ep.goal_trace, row["regions"], ep.spec.camera,
+                                       ep.commit_step, dt, ep.etype == "no-target").to_dict()
     clock.lap("scoring")
     row.update(clock.fields())
     return row

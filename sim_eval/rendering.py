@@ -6,8 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.errors import InputError
-from envs.families import family_module
-from envs.highway import WORLDS
+from envs.families import get_family, make_world
 from envs.render import Renderer
 from envs.scenario_file import load_scenario_file
 from envs.spec import ScenarioSpec
@@ -31,12 +30,11 @@ def find_scenario(path: str, scenario_id: str | None) -> ScenarioSpec:
 
 def render_scenario(spec: ScenarioSpec, overlay: bool = False, topdown: bool = False) -> tuple[np.ndarray, object]:
     """The scenario's first camera frame (optionally with GT overlay and top-down view)."""
-    scene = family_module(spec.family).build_scene(spec)
+    scene = get_family(spec.family).build_scene(spec)
     frame = Renderer(spec.camera, appearance=spec.appearance).render(scene, scene.ego_start)
     img = overlay_ground_truth(frame) if overlay else frame.rgb
     if topdown:
-        world = WORLDS[spec.family](scene, np.random.default_rng([spec.seed, 11]), render_mode="rgb_array")
-        world.reset(seed=int(spec.seed))
+        world = make_world(spec, scene, render_mode="rgb_array")
         td = world.render()
         world.close()
         img = side_by_side(img, td)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import PRESENT_MASK_FRACTION, Needs, Renderer
 from envs.spec import CameraSpec, ScenarioSpec
 from policies.controller import ControllerConfig
@@ -83,7 +83,7 @@ def check_spec(spec: ScenarioSpec, camera: CameraSpec | None = None) -> Solvabil
     """`check_scene` of a scenario (at its own camera unless `camera` is given)."""
     if not spec.targets:
         return Solvability(None, "")
-    scene = family_module(spec.family).build_scene(spec)
+    scene = get_family(spec.family).build_scene(spec)
     return check_scene(scene, camera or spec.camera, spec.ego.speed_mps)
 
 

@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.instructions import Descriptor, matching_landmarks, render_instruction
 from envs.layout import random_layout
 from envs.spec import PairSpec, ScenarioSpec
@@ -96,7 +96,7 @@ def _draw_group(builder, tries: int = 200):
         group = builder()
         if group is not None:
             for spec in group:
-                family_module(spec.family).build_scene(spec)   # must lay out
+                get_family(spec.family).build_scene(spec)   # must lay out
             return group
     raise RuntimeError("could not draw a paired scene")
 

@@ -19,7 +19,7 @@ import yaml
 
 from envs.errors import InputError
 from envs.config import to_dict
-from envs.families import family_module
+from envs.families import get_family
 from envs.families.common import try_region
 from envs.instructions import Descriptor, matching_landmarks, render_instruction
 from envs.layout import curbside_landmark, fits, parking_landmark, random_layout
@@ -70,7 +70,7 @@ def approach_clear(family: str, scene_landmarks, region: np.ndarray, relation: s
 
 def _valid_targets(spec: ScenarioSpec, ids, relation: str):
     """Target specs for `ids` with `relation` if every region is valid and reachable."""
-    mod = family_module(spec.family)
+    mod = get_family(spec.family)
     base = mod.build_scene(replace(spec, targets=()))
     out = []
     for lid in ids:
@@ -89,7 +89,7 @@ def _relations(family: str, rng) -> list[str]:
 
 
 def _region_distance(spec: ScenarioSpec) -> float:
-    scene = family_module(spec.family).build_scene(spec)
+    scene = get_family(spec.family).build_scene(spec)
     x, y, _ = scene.ego_start
     return min(float(np.hypot(r.center[0] - x, r.center[1] - y)) for r in scene.regions)
 
@@ -228,7 +228,7 @@ def _draw(builder, rng, tries: int = 60, solvable: bool = False):
     for _ in range(tries):
         spec = builder()
         if spec is not None:
-            family_module(spec.family).build_scene(spec)   # must lay out
+            get_family(spec.family).build_scene(spec)   # must lay out
             if solvable and spec.targets:
                 from sim_eval.solvability import check_spec
                 if not check_spec(spec).solvable:

@@ -14,13 +14,13 @@ import numpy as np
 
 from envs import fastrng
 from envs.families.common import check_landmarks, resolve_targets
+from envs.families.family import Family
 from envs.config import at
 from envs.scene import GroundPatch, LayoutError, PlacedLandmark, Prop, Scene, rect
 from envs.spec import LandmarkSpec, ScenarioSpec
 from envs.vocab import CATEGORY_SIZE, DEFAULT_PLACE, REGION_GAP_M, REGION_LENGTH_M, VEHICLE_CATEGORIES
 
 NAME = "curbside"
-HAS_BAYS = False   # parking bays across the road: the controller plans bay entries only where True
 LANE_W = 3.5
 PARK_W = 2.8
 CURB_W = 0.25
@@ -161,3 +161,13 @@ def build_scene(spec: ScenarioSpec, path: str = "") -> Scene:
     start = (float(spec.ego.s_m), LANE_W / 2, 0.0)
     return Scene(spec, NAME, _ground(), _buildings(rng), placed, regions, start, 0.0,
                  (X_MIN, X_MAX, -WALK_OUT, WALK_OUT))
+
+
+def landmark_x(lm: LandmarkSpec) -> float:
+    """Where a landmark stands along the street: its s_m."""
+    return float(lm.s_m) if lm.s_m is not None else 0.0
+
+
+FAMILY = Family(name=NAME, env_id="sim_eval/Curbside-v0", world="envs.highway:CurbsideWorld", has_bays=False,
+                build_scene=build_scene, place_landmark=place_landmark, region_polygon=region_polygon,
+                ground=_ground, landmark_x=landmark_x)

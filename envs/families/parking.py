@@ -12,13 +12,13 @@ import math
 import numpy as np
 
 from envs.families.common import check_landmarks, resolve_targets
+from envs.families.family import Family
 from envs.config import at
 from envs.scene import GroundPatch, LayoutError, PlacedLandmark, Prop, Scene, rect
 from envs.spec import LandmarkSpec, ScenarioSpec
 from envs.vocab import CATEGORY_SIZE, REGION_LENGTH_M, VEHICLE_CATEGORIES
 
 NAME = "parking"
-HAS_BAYS = True   # parking bays across the road: the controller plans bay entries only where True
 N_SPOTS = 24
 SPOT_W = 3.0
 SPOT_D = 5.6
@@ -33,6 +33,16 @@ LINE = (225, 225, 220)
 VERGE = (104, 116, 86)
 WALL = (150, 150, 146)
 ALLOWED_CATEGORIES = ("car", "van", "pedestrian", "cyclist", "cone")  # trucks and buses do not fit a bay
+
+
+def bay_center_x(index: int) -> float:
+    """x of the centre of bay `index` (either row)."""
+    return X0 + (index + 0.5) * SPOT_W
+
+
+def bay_index_at(x: float) -> int:
+    """The index of the bay (or where one would be) spanning x; may be off the lot."""
+    return int((x - X0) // SPOT_W)
 
 
 def bay_rect(row: int, index: int) -> np.ndarray:
@@ -58,7 +68,7 @@ def place_landmark(index: int, lm: LandmarkSpec, path: str) -> PlacedLandmark:
                           f"a {lm.category} does not fit a bay; allowed: {', '.join(ALLOWED_CATEGORIES)}")
     sign = 1.0 if row == 1 else -1.0
     L, W, H = CATEGORY_SIZE[lm.category]
-    cx = X0 + (idx + 0.5) * SPOT_W
+    cx = bay_center_x(idx)
     nose_in = (lm.heading or "with") == "with"
     if lm.category in VEHICLE_CATEGORIES:
         depth = min(L, SPOT_D - 0.3)
@@ -78,7 +88,7 @@ def _spot_of(lm: PlacedLandmark) -> tuple[int, int]:
 def region_polygon(lm: PlacedLandmark, relation: str, path: str) -> np.ndarray:
     row, idx = _spot_of(lm)
     if relation == "next_to":
-        cx = X0 + (idx + 0.5) * SPOT_W
+        cx = bay_center_x(idx)
         sign = 1.0 if row == 1 else -1.0
         y0, y1 = sorted((sign * (AISLE_HALF - 3.5), sign * AISLE_HALF))
         return rect(cx - REGION_LENGTH_M / 2, cx + REGION_LENGTH_M / 2, y0, y1)
@@ -134,3 +144,13 @@ def build_scene(spec: ScenarioSpec, path: str = "") -> Scene:
     start = (float(spec.ego.s_m), 0.0, 0.0)
     return Scene(spec, NAME, _ground(), _props(), placed, regions, start, 0.0,
                  (X_MIN, X_MAX, -LOT_Y, LOT_Y))
+
+
+def landmark_x(lm: LandmarkSpec) -> float:
+    """Where a landmark stands along the aisle: the centre of its bay."""
+    return bay_center_x(int(lm.spot[1])) if lm.spot else 0.0
+
+
+FAMILY = Family(name=NAME, env_id="sim_eval/Parking-v0", world="envs.highway:ParkingWorld", has_bays=True,
+                build_scene=build_scene, place_landmark=place_landmark, region_polygon=region_polygon,
+                ground=_ground, landmark_x=landmark_x)

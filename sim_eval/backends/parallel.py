@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Iterable
 
 from envs.errors import InputError
+from envs.families import get_family
 from sim_eval.backends.base import (DEFAULT_RETRIES, Backend, BackendError, DatasetJob, EpisodeJob, Job, PolicySpec,
                                     SampleJob)
 
@@ -118,12 +119,7 @@ def _policy_identity(be, spec: PolicySpec) -> dict:
 def expected_episode_length(spec) -> float:
     """A guess (metres driven) at how long an episode runs, for scheduling only:
     a decline drives past every landmark, an arrival stops at its target."""
-    from envs.families import parking
-
-    def x(lm):
-        if lm.s_m is not None:
-            return float(lm.s_m)
-        return parking.X0 + (lm.spot[1] + 0.5) * parking.SPOT_W if lm.spot else 0.0
+    x = get_family(spec.family).landmark_x
     by_id = {lm.id: lm for lm in spec.landmarks}
     targets = [x(by_id[t.landmark]) for t in spec.targets if t.landmark in by_id]
     if targets:

@@ -24,6 +24,9 @@ import cv2
 import numpy as np
 
 from envs.errors import InputError
+from envs.families import get_family, make_world
+from envs.gym_env import movers_of
+from envs.render import Renderer
 from sim_eval.draw import GREEN, RED, blend_masks, draw_polygons
 
 
@@ -119,10 +122,8 @@ class EpisodeReplay:
     """Re-renders an episode's camera frames from its recorded trajectory."""
 
     def __init__(self, spec, row: dict):
-        from envs.families import family_module
-        from envs.render import Renderer
         self.spec, self.row = spec, row
-        self.scene = family_module(spec.family).build_scene(spec)
+        self.scene = get_family(spec.family).build_scene(spec)
         self.renderer = Renderer(spec.camera, appearance=getattr(spec, "appearance", None))
         self.trajectory = row.get("trajectory") or []
 
@@ -133,11 +134,8 @@ class EpisodeReplay:
         world = None
         try:
             if self.spec.traffic.count > 0:
-                from envs.highway import WORLDS
-                world = WORLDS[self.spec.family](self.scene, np.random.default_rng([self.spec.seed, 11]))
-                world.reset(seed=int(self.spec.seed))
+                world = make_world(self.spec, self.scene)
             done = 0                                    # world steps taken so far
-            from envs.gym_env import movers_of
             for k in want:
                 movers = ()
                 if world is not None:

@@ -457,9 +457,9 @@ def _closed_sections(runs: list[RunData], pics: _Pictures, gallery_max: int, fai
             entries.append((r.label, row, RUN_COLORS[j % len(RUN_COLORS)]))
             if scene is None and sid in r.scenarios:
                 try:
-                    from envs.families import family_module
+                    from envs.families import get_family
                     spec = r.scenarios[sid]
-                    scene = family_module(spec.family).build_scene(spec)
+                    scene = get_family(spec.family).build_scene(spec)
                 except Exception as exc:  # noqa: BLE001
                     pics.problems.append(f"{sid}: scene could not be built ({type(exc).__name__}: {exc})")
         try:

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import Renderer
 from envs.spec import ScenarioSpec
 from sim_eval.stress.corruptions import seed_of
@@ -30,7 +30,7 @@ def decoy_frame_fn(spec: ScenarioSpec) -> Callable[[], np.ndarray]:
     def frame() -> np.ndarray:
         if not cache:
             other = decoy_spec(spec)
-            scene = family_module(other.family).build_scene(other)
+            scene = get_family(other.family).build_scene(other)
             cache.append(Renderer(other.camera).render(scene, tuple(scene.ego_start), []).rgb.copy())
         return cache[0]
     return frame

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import Renderer
 from sim_eval.closed_loop import LoopConfig
 from sim_eval.errors import UserError
@@ -174,7 +174,7 @@ def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
         cam = spec.camera if not (cfg.camera_width and cfg.camera_height) else \
             replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height)
         spec = replace(spec, camera=cam)
-        scene = family_module(spec.family).build_scene(spec)
+        scene = get_family(spec.family).build_scene(spec)
         f = Renderer(cam, appearance=spec.appearance).render(scene, tuple(scene.ego_start), [])
         return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id, decoy_frame_fn(spec)()
     first, *rest = list(eval_samples(split=split, n=2, seed=seed, resolution=resolution)[0])

@@ -5,7 +5,7 @@ import pytest
 
 from envs.appearance import LAMP_LATERAL_M, LAMP_SPACING_M, Appearance, apply_appearance, light_map
 from envs.config import ConfigError, from_dict
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
 from sim_eval.bench import STANDARD_CURBSIDE
@@ -14,7 +14,7 @@ from sim_eval.bench import STANDARD_CURBSIDE
 @pytest.fixture(scope="module")
 def frame():
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
-    scene = family_module("curbside").build_scene(spec)
+    scene = get_family("curbside").build_scene(spec)
     return Renderer(from_dict(CameraSpec, {"width": 640, "height": 360})).render(scene, tuple(scene.ego_start), [])
 
 
@@ -83,7 +83,7 @@ def test_scenario_appearance_block_renders_night_with_the_same_gt(tmp_path):
     p.write_text(yaml.safe_dump(SCRIPT))
     spec = load_scenario_file(str(p)).scenarios[0]
     assert spec.appearance == Appearance("night", fog=0.3)
-    scene = family_module(spec.family).build_scene(spec)
+    scene = get_family(spec.family).build_scene(spec)
     night = Renderer(spec.camera, appearance=spec.appearance).render(scene, tuple(scene.ego_start), [])
     day = Renderer(spec.camera).render(scene, tuple(scene.ego_start), [])
     assert night.rgb.mean() < 0.5 * day.rgb.mean()

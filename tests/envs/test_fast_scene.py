@@ -1,6 +1,6 @@
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.fast_scene import fast_scene, scene_geometry
 from envs.render import static_geometry
 from envs.samples import SampleGenerator
@@ -11,7 +11,7 @@ def test_fast_scene_and_geometry_equal_the_validating_path():
     g = SampleGenerator(CameraSpec(width=320, height=180))
     for i in range(8):
         spec = g.sample("val", i).scenario
-        ref = family_module(spec.family).build_scene(spec)
+        ref = get_family(spec.family).build_scene(spec)
         fast = fast_scene(spec)
         assert ref.landmarks == fast.landmarks
         assert len(ref.ground) == len(fast.ground) and ref.props == fast.props

@@ -5,14 +5,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from envs.registration import ENV_IDS, register_envs
+from envs.registration import register_envs
 
 SMALL = {"width": 320, "height": 180}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _registered():
-    register_envs()
+ENV_IDS = register_envs()
 
 
 @pytest.mark.parametrize("env_id", list(ENV_IDS))

@@ -5,7 +5,7 @@ from highway_env.road.road import Road
 
 import envs.highway as highway
 from envs.config import from_dict
-from envs.families import family_module
+from envs.families import get_family
 from envs.spec import ScenarioSpec
 from sim_eval.bench import STANDARD_CURBSIDE
 
@@ -14,8 +14,8 @@ NEAR = highway.NearRoad
 
 def _drive(monkeypatch, road_cls, steer: float):
     monkeypatch.setattr(highway, "NearRoad", road_cls)
-    scene = family_module("curbside").build_scene(from_dict(ScenarioSpec, STANDARD_CURBSIDE))
-    world = highway.WORLDS["curbside"](scene, np.random.default_rng(0))
+    scene = get_family("curbside").build_scene(from_dict(ScenarioSpec, STANDARD_CURBSIDE))
+    world = get_family("curbside").world_class()(scene, np.random.default_rng(0))
     world.reset(seed=0)
     assert type(world.road) is road_cls
     trace = []

@@ -5,7 +5,7 @@ import numpy as np
 from envs import raster
 from envs.camera import NEAR_M
 from envs.config import from_dict
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import FAR_M, MOVER_INSTANCE_BASE, Mover, Needs, Renderer, static_geometry
 from envs.spec import CameraSpec, ScenarioSpec
 from sim_eval.bench import STANDARD_CURBSIDE
@@ -35,7 +35,7 @@ def _three_pass(r: Renderer, scene, ego):
 
 def _scene():
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
-    return family_module("curbside").build_scene(spec)
+    return get_family("curbside").build_scene(spec)
 
 
 def test_band_renderer_equals_three_passes():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs import samples as S
-from envs.families import family_module
+from envs.families import get_family
 from envs.instructions import (TEMPLATES, Descriptor, attribute_differences, landmark_facts, matching_landmarks,
                                parse_instruction, phrasing_vocabulary, template_pattern)
 from envs.render import Renderer
@@ -121,7 +121,7 @@ def test_the_frame_ground_truth_matches_the_official_scene_path(train_samples):
     r = Renderer(CAM)
     for s in train_samples[:25]:
         spec = s.scenario
-        scene = family_module(spec.family).build_scene(spec, "scenario")
+        scene = get_family(spec.family).build_scene(spec, "scenario")
         frame = r.render(scene, scene.ego_start)
         assert frame.frame_type == s.type
         assert np.array_equal(frame.rgb, s.rgb) and np.array_equal(frame.gt_mask, s.gt_mask)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from envs.camera import Camera
-from envs.highway import WORLDS
+from envs.families import get_family
 from envs.spec import CameraSpec
 from policies.controller import ACCEL_RANGE, GoalController
 from policies.ground_geometry import footprint_touches
@@ -13,7 +13,7 @@ CAM = CameraSpec(width=640, height=360)
 
 def _drive(scene, goal_poly_world, steps=160, observe_every=2):
     """Feed the controller the exact image polygon of a fixed world region."""
-    world = WORLDS[scene.family](scene, np.random.default_rng(0))
+    world = get_family(scene.family).world_class()(scene, np.random.default_rng(0))
     world.reset(seed=0)
     ctrl = GoalController(CAM)
     ctrl.reset(lane_y=scene.ego_start[1])

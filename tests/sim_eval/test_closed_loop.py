@@ -121,14 +121,14 @@ class WorldRegionPolicy(Policy):
 
 
 def test_stopping_on_a_no_target_episode_is_a_false_stop(monkeypatch):
-    from envs import highway
+    from envs import gym_env
     policy = WorldRegionPolicy([[30.0, 3.5], [36.0, 3.5], [36.0, 6.3], [30.0, 6.3]])
-    real = highway.WORLDS["curbside"]
+    real = gym_env.make_world
 
-    def make(scene, rng, **kw):
-        policy.world = real(scene, rng, **kw)
+    def make(*args, **kw):
+        policy.world = real(*args, **kw)
         return policy.world
-    monkeypatch.setitem(highway.WORLDS, "curbside", make)
+    monkeypatch.setattr(gym_env, "make_world", make)
     row = run_episode(spec([], landmarks=(), instruction="Stop behind the blue bus."), policy, CFG)
     assert row["type"] == "no-target" and row["outcome"] == "false_stop"
     assert row["final_distance_m"] is None and abs(row["final_speed_mps"]) < 0.5

@@ -3,7 +3,7 @@ from dataclasses import replace
 
 import pytest
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.spec import PairSpec
 from sim_eval.metrics.paired import paired_summary
 from sim_eval.run import load_episodes, summarize_episodes
@@ -37,7 +37,7 @@ def test_twins_share_the_scene_exactly_and_differ_only_in_the_instruction(paired
         # the attribute twin changes only the landmark's colour word: same length in words, one word apart
         tw, aw = t.instruction.split(), a.instruction.split()
         assert len(tw) == len(aw) and sum(x != y for x, y in zip(tw, aw)) == 1
-        scene = family_module(t.family).build_scene(t)
+        scene = get_family(t.family).build_scene(t)
         assert len(scene.regions) == 1
 
 

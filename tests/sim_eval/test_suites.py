@@ -14,7 +14,7 @@ def test_parking_reach_is_one_target_per_episode_in_the_lot_at_15_to_60_m():
     specs = load_episodes(SU.suite_path("parking-reach"))
     assert len(specs) == 100 and len({s.id for s in specs}) == 100
     assert all(s.family == "parking" and len(s.targets) == 1 for s in specs)
-    scenes = [SU.family_module("parking").build_scene(s) for s in specs]
+    scenes = [SU.get_family("parking").build_scene(s) for s in specs]
     d = np.array([np.hypot(*(sc.regions[0].center - np.asarray(sc.ego_start[:2]))) for sc in scenes])
     assert d.min() >= 10.0 and d.max() <= 65.0 and (d > 45).sum() >= 15 and (d < 30).sum() >= 15
     # bays across the aisle and regions along it both occur

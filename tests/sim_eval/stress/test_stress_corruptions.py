@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from envs.config import from_dict
-from envs.families import family_module
+from envs.families import get_family
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
 from sim_eval.bench import STANDARD_CURBSIDE
@@ -15,7 +15,7 @@ from sim_eval.stress.conditions import FRAME, PIXEL, SENSOR, Condition, Stress
 @pytest.fixture(scope="module")
 def frame():
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
-    scene = family_module("curbside").build_scene(spec)
+    scene = get_family("curbside").build_scene(spec)
     return Renderer(from_dict(CameraSpec, {"width": 640, "height": 360})).render(scene, tuple(scene.ego_start), [])
 
 
