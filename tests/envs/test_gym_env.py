@@ -90,3 +90,28 @@ def test_crash_into_a_parked_car_terminates():
         if term or trunc:
             break
     assert term and info["crashed"]
+
+
+def test_observe_false_moves_the_same_world_and_renders_nothing_unasked(monkeypatch):
+    from envs.render import Renderer
+    scenario = {"id": "x", "family": "curbside", "instruction": "Park behind the red car on the right.",
+                "traffic": {"count": 2, "speed_mps": 8.0},
+                "landmarks": [{"id": "a", "category": "car", "color": "red", "side": "right", "s_m": 20}],
+                "targets": [{"relation": "behind", "landmark": "a"}], "max_steps": 20}
+    full = gym.make("sim_eval/Curbside-v0", camera=SMALL)
+    lean = gym.make("sim_eval/Curbside-v0", camera=SMALL, observe=False, reuse_frame_buffers=True)
+    check_env(gym.make("sim_eval/Curbside-v0", camera=SMALL, observe=False).unwrapped)
+    full.reset(seed=0, options={"scenario": scenario})
+    renders = []
+    real = Renderer.render
+    monkeypatch.setattr(Renderer, "render", lambda self, *a, **k: renders.append(1) or real(self, *a, **k))
+    obs, info = lean.reset(seed=0, options={"scenario": scenario})
+    assert obs == {"instruction": scenario["instruction"]} and "gt_mask" not in info
+    for k in range(10):
+        action = np.array([0.4, 0.05 * (k % 3 - 1)])
+        a, b = full.step(action), lean.step(action)
+        assert a[4]["ego"] == b[4]["ego"] and a[2:4] == b[2:4]
+        assert set(b[0]) == {"instruction"}
+    assert len(renders) == 10                   # the full env's ten steps; the lean env rendered none
+    frame = lean.unwrapped.render_frame()
+    assert len(renders) == 11 and frame.rgb.shape == (180, 320, 3)

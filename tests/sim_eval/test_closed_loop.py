@@ -182,3 +182,18 @@ def test_bad_suite_file_is_rejected_before_any_episode(tmp_path):
 def test_a_hung_policy_is_timed_out_in_the_main_thread_too():
     row = run_episode(spec(BEHIND), Hangs(), LoopConfig(camera_width=320, camera_height=180, policy_timeout_s=0.5))
     assert row["status"] == "policy_error" and "did not answer within 0.5 s" in row["error"]
+
+
+def test_the_loop_steps_the_shipped_gymnasium_env(monkeypatch):
+    from envs.gym_env import GroundingDriveEnv
+    made, steps = [], []
+    real_init, real_step = GroundingDriveEnv.__init__, GroundingDriveEnv.step
+
+    def init(self, *a, **k):
+        made.append(k)
+        real_init(self, *a, **k)
+    monkeypatch.setattr(GroundingDriveEnv, "__init__", init)
+    monkeypatch.setattr(GroundingDriveEnv, "step", lambda self, action: steps.append(1) or real_step(self, action))
+    row = run_episode(spec(BEHIND), make_policy("oracle"), CFG)
+    assert made and made[0]["family"] == "curbside" and made[0]["observe"] is False
+    assert row["status"] == "ok" and len(steps) == row["steps"]
