@@ -1,10 +1,14 @@
 """Closed-loop episodes: ground the instruction, drive there with the goal
 controller, and classify how the episode ended (docs/closed-loop.md).
 
-Every `ground_every` control steps the runner renders the camera frame, asks
-the policy, scores the answer against that frame's ground truth and updates
-the controller. Outcomes: success, wrong_stop, missed, declined, false_stop,
-collision, offroad, timeout.
+The episode steps the family's shipped Gymnasium env (`gym.make(env_id)`, in
+its `observe=False` mode: no observation rendered that the loop would not
+read), so what is measured is what a user of the env gets. Every
+`ground_every` control steps the runner renders the camera frame, asks the
+policy, scores the answer against that frame's ground truth and updates the
+controller. Outcomes: success, wrong_stop, missed, declined, false_stop,
+collision, offroad, timeout. `run_episode` reads as its steps: set up,
+ground, control step, stop outcome, finish.
 """
 from __future__ import annotations
 
@@ -112,11 +116,11 @@ class _Episode:
     clock: PhaseClock
     row: dict
     etype: str
-    env: gym.Env = None
+    env: gym.Env | None = None
     scene: object = None
     renderer: object = None
     dt: float = 0.0
-    ctrl: GoalController = None
+    ctrl: GoalController | None = None
     stressor: Stressor | None = None
     decoy: object = None
     pview: object = None

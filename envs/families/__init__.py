@@ -1,7 +1,7 @@
 """Scene families: one module per family (its scene builder, region geometry
 and placement rules), each ending with its `Family` record; this registry
 lists them, and `make_world` is the one way to build a family's highway-env
-world from a scenario (docs/scenarios.md, "Adding a family")."""
+world from a scenario (docs/scenarios.md, "Scene families")."""
 from __future__ import annotations
 
 import numpy as np
