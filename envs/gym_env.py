@@ -109,18 +109,20 @@ class GroundingDriveEnv(gym.Env):
         if unknown:
             raise InputError(f"unknown reset option {sorted(unknown)[0]!r}; allowed: scenario")
         scenario = options.get("scenario")
+        path = ""               # where a layout error points: into the dict given, if one was
         if scenario is None:
             s = int(self.np_random.integers(2**31 - 1))
             scenario = default_scenario(self.family, s, self.camera_spec)
         elif not isinstance(scenario, ScenarioSpec):
-            scenario = from_dict(ScenarioSpec, scenario, "scenario")
+            path = "scenario"
+            scenario = from_dict(ScenarioSpec, scenario, path)
         if scenario.family != self.family:
             raise InputError(f"scenario {scenario.id!r} is of family {scenario.family!r}; this env is {self.family!r}")
         if scenario.camera != self.camera_spec:
             scenario = replace(scenario, camera=self.camera_spec)
         self.close()
         self.scenario = scenario
-        self.scene = get_family(self.family).build_scene(scenario, "scenario")
+        self.scene = get_family(self.family).build_scene(scenario, path)
         self.world = make_world(scenario, self.scene, render_mode="rgb_array")
         self._renderer = Renderer(scenario.camera, reuse_buffers=self.reuse_frame_buffers,
                                   appearance=scenario.appearance)

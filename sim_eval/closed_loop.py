@@ -154,6 +154,8 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     try:
         _set_up(ep)
     except Exception as exc:
+        if ep.env is not None:
+            ep.env.close()
         clock.lap("sim")
         return {**row, "status": "sim_error", "error": f"{type(exc).__name__}: {exc}", "outcome": None,
                 "frames": [], **clock.fields()}
