@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from envs.families import family_module
+from envs.families import get_family
 from envs.families.common import try_region
 from envs.instructions import Descriptor, matching_landmarks, render_instruction
 from envs.layout import curbside_landmark, fits, parking_landmark, random_layout
@@ -77,7 +77,7 @@ def approach_clear(family: str, scene_landmarks, region: np.ndarray) -> bool:
 
 def valid_targets(spec: ScenarioSpec, ids, relation: str) -> list[TargetSpec] | None:
     """Target specs for `ids` with `relation` if every region is valid and reachable."""
-    mod = family_module(spec.family)
+    mod = get_family(spec.family)
     base = mod.build_scene(replace(spec, targets=()))
     out = []
     for lid in ids:
@@ -98,7 +98,7 @@ def shuffled_relations(rng) -> list[str]:
 
 def region_distance(spec: ScenarioSpec) -> float:
     """Distance from the ego start to the nearest target region's centre, m."""
-    scene = family_module(spec.family).build_scene(spec)
+    scene = get_family(spec.family).build_scene(spec)
     x, y, _ = scene.ego_start
     return min(float(np.hypot(r.center[0] - x, r.center[1] - y)) for r in scene.regions)
 
@@ -318,7 +318,7 @@ def paired_episodes(name: str, scenes: int, seed: int, tries: int = PAIRED_TRIES
             group = paired_scene(fam, rng, f"{name}-{i:03d}", int(seed * 1000 + i))
             if group is not None:
                 for spec in group:
-                    family_module(spec.family).build_scene(spec)   # must lay out
+                    get_family(spec.family).build_scene(spec)   # must lay out
                 out += group
                 break
         else:
@@ -335,7 +335,7 @@ def draw_spec(builder: Callable[[], ScenarioSpec | None], tries: int = TARGET_TR
     for _ in range(tries):
         spec = builder()
         if spec is not None:
-            family_module(spec.family).build_scene(spec)   # must lay out
+            get_family(spec.family).build_scene(spec)   # must lay out
             if accept is not None and not accept(spec):
                 continue
             return spec

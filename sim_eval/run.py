@@ -12,9 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from envs.config import from_dict
+from envs.families import get_family
 from envs.spec import ScenarioSpec
-from policies.base import Policy
 from envs.scenario_file import load_episodes  # noqa: F401 (sim_eval.run.load_episodes, the name callers use)
+from policies.base import Policy
 from policies.registry import make_policy
 from sim_eval.backends.base import Job, PolicySpec, Worker
 from sim_eval.backends.local import InProcessBackend
@@ -115,12 +116,7 @@ def run_episodes(backend, job: EpisodeJob, specs: list[ScenarioSpec], out_dir, r
 def expected_episode_length(spec) -> float:
     """A guess (metres driven) at how long an episode runs, for scheduling only:
     a decline drives past every landmark, an arrival stops at its target."""
-    from envs.families import parking
-
-    def x(lm):
-        if lm.s_m is not None:
-            return float(lm.s_m)
-        return parking.X0 + (lm.spot[1] + 0.5) * parking.SPOT_W if lm.spot else 0.0
+    x = get_family(spec.family).landmark_x
     by_id = {lm.id: lm for lm in spec.landmarks}
     targets = [x(by_id[t.landmark]) for t in spec.targets if t.landmark in by_id]
     if targets:

@@ -19,7 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from envs.errors import InputError
-from envs.families import family_module
+from envs.families import get_family
 from sim_eval import correlate
 from sim_eval.failures import failed_calls_text
 from sim_eval.report import charts
@@ -464,7 +464,7 @@ def _episode_scene(runs: list[RunData], sid: str, pics: _Pictures):
         if r.row(sid) is not None and sid in r.scenarios:
             try:
                 spec = r.scenarios[sid]
-                return family_module(spec.family).build_scene(spec)
+                return get_family(spec.family).build_scene(spec)
             except Exception as exc:  # noqa: BLE001
                 pics.problems.append(f"{sid}: scene could not be built ({type(exc).__name__}: {exc})")
     return None

@@ -7,7 +7,7 @@ import pytest
 
 from envs import generate as G
 from envs.draws import DEV_DRAW, draw_episode_id, draw_of, draw_suite
-from envs.families import family_module
+from envs.families import get_family
 from envs.instructions import matching_landmarks, parse_instruction
 from envs.scenario_file import load_episodes, load_scenario_file, plain_scenario, scenario_file_text
 from envs.spec import CameraSpec, GenerateSpec, TrafficSpec
@@ -35,7 +35,7 @@ def test_a_target_episode_describes_its_targets_at_a_reachable_distance(family, 
         assert (len(ids) >= 2) == multi and spec.type == ("multi-target" if multi else "single-target")
         lo = 25.0 if family == "parking" and spec.targets[0].relation != "next_to" else 15.0
         assert lo <= G.region_distance(spec) <= G.TARGET_DISTANCE_M[1]
-        scene = family_module(family).build_scene(spec)
+        scene = get_family(family).build_scene(spec)
         assert all(G.approach_clear(family, scene.landmarks, r.polygon) for r in scene.regions)
 
 
