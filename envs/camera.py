@@ -4,17 +4,20 @@ back-projection to the flat ground.
 Conventions (docs/conventions.md, docs/camera.md): world frame is highway-env's, x along
 the road, y to the driver's right, z down (ground at z = 0, the camera at
 z = -mount_height). Camera axes: right = (-sin h, cos h, 0), down = (0, 0, 1),
-forward = (cos h, sin h, 0), then pitched down by `pitch_deg`. A point at +y
-in front of the car therefore appears right of the image centre.
+forward = (cos h, sin h, 0), then turned by `yaw_deg` (to the right), pitched
+down by `pitch_deg` and rolled by `roll_deg` about the optical axis (its right
+side down). A point at +y in front of the car therefore appears right of the
+image centre. `draw_camera` draws a scenario's `camera_jitter:` per episode.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import zlib
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from envs.spec import CameraSpec
+from envs.spec import JITTER_FIELDS, CameraJitter, CameraSpec
 
 NEAR_M = 0.05
 
@@ -67,13 +70,18 @@ class Camera:
         """Camera pose for an ego at (x, y) with `heading` (radians)."""
         c, s = math.cos(heading), math.sin(heading)
         p = math.radians(self.spec.pitch_deg)
-        fwd = np.array([c, s, 0.0])
+        cy, sy = (c, s) if not self.spec.yaw_deg else \
+            (math.cos(heading + math.radians(self.spec.yaw_deg)), math.sin(heading + math.radians(self.spec.yaw_deg)))
+        fwd = np.array([cy, sy, 0.0])
         down = np.array([0.0, 0.0, 1.0])
-        right = np.array([-s, c, 0.0])
+        right = np.array([-sy, cy, 0.0])
         fwd_p = math.cos(p) * fwd + math.sin(p) * down
         down_p = -math.sin(p) * fwd + math.cos(p) * down
+        if self.spec.roll_deg:
+            r = math.radians(self.spec.roll_deg)
+            right, down_p = math.cos(r) * right + math.sin(r) * down_p, -math.sin(r) * right + math.cos(r) * down_p
         R = np.stack([right, down_p, fwd_p])
-        off = self.spec.forward_offset_m
+        off = self.spec.forward_offset_m      # the mount sits on the ego's axis, whatever the yaw
         C = np.array([x + off * c, y + off * s, -self.spec.mount_height_m])
         return CameraPose(R, C)
 
@@ -127,3 +135,20 @@ class Camera:
         """Horizontal distance from the camera to the ground point seen at each pixel."""
         g = self.backproject_ground(pose, uv)
         return np.hypot(g[:, 0] - pose.C[0], g[:, 1] - pose.C[1])
+
+
+JITTER_STREAM = zlib.crc32(b"camera_jitter")
+
+
+def draw_camera(base: CameraSpec, jitter: CameraJitter | None, seed: int) -> CameraSpec:
+    """The camera of one episode: each range of `jitter` drawn uniformly from
+    `seed` (the episode's), the other fields of `base` kept. One uniform per
+    key whether or not it is given, so a key's draw does not depend on the
+    others; values rounded to 1e-4 (they are recorded)."""
+    if jitter is None:
+        return base
+    u = np.random.default_rng([int(seed), JITTER_STREAM]).uniform(size=len(JITTER_FIELDS))
+    ranges = jitter.ranges()
+    kw = {name: round(float(lo + ui * (hi - lo)), 4)
+          for ui, name in zip(u, JITTER_FIELDS.values()) if name in ranges for lo, hi in [ranges[name]]}
+    return replace(base, **kw) if kw else base

@@ -94,19 +94,18 @@ def init_background(R, C, fx, fy, cy, ids, invz):
     """Sky above the horizon, the terrain ground plane below it (depth per row)."""
     h = -C[2]
     height, width = ids.shape
+    rx = R[0, 2] / fx       # roll: the ray's world z also varies along the row (principal point: the centre)
     for r in range(height):
         yb = (r + 0.5 - cy) / fy
-        # world z of the ray through this row (right component has no z: roll = 0)
-        dz = R[1, 2] * yb + R[2, 2]
-        if dz > 1e-9 and h > 0:
-            val = dz / h
-            sid = TERRAIN
-        else:
-            val = 0.0
-            sid = SKY
+        dz = R[1, 2] * yb + R[2, 2]      # world z of the ray through this row's centre
         for c in range(width):
-            ids[r, c] = sid
-            invz[r, c] = val
+            dzc = dz + rx * (c + 0.5 - width / 2.0) if rx != 0.0 else dz
+            if dzc > 1e-9 and h > 0:
+                ids[r, c] = TERRAIN
+                invz[r, c] = dzc / h
+            else:
+                ids[r, c] = SKY
+                invz[r, c] = 0.0
 
 
 @njit(cache=True, nogil=True)

@@ -130,27 +130,40 @@ def setup_faces(verts, fptr, fflags, fobj, R, C, fx, fy, cx, cy, near, far, widt
 
 
 @njit(cache=True, nogil=True)
-def _band(b0, b1, rows, R, C, fy, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
+def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
           ids, invz, stamp, amodal, want_amodal):
     """Background and faces on rows [b0, b1) that `rows` asks for."""
     h = -C[2]
     width = ids.shape[1]
+    rx = R[0, 2] / fx          # a rolled camera: the ground's inverse depth also varies along the row
     for r in range(b0, b1):
         if rows[r] == 0:
             continue
         yb = (r + 0.5 - cy) / fy
         dz = R[1, 2] * yb + R[2, 2]
-        if dz > 1e-9 and h > 0:
-            val = dz / h
-            sid0 = TERRAIN
+        if rx == 0.0:
+            if dz > 1e-9 and h > 0:
+                val = dz / h
+                sid0 = TERRAIN
+            else:
+                val = 0.0
+                sid0 = SKY
+            for c in range(width):
+                ids[r, c] = sid0
+                invz[r, c] = val
+                if want_amodal:
+                    stamp[r, c] = 0
         else:
-            val = 0.0
-            sid0 = SKY
-        for c in range(width):
-            ids[r, c] = sid0
-            invz[r, c] = val
-            if want_amodal:
-                stamp[r, c] = 0
+            for c in range(width):
+                dzc = dz + rx * (c + 0.5 - cx)
+                if dzc > 1e-9 and h > 0:
+                    ids[r, c] = TERRAIN
+                    invz[r, c] = dzc / h
+                else:
+                    ids[r, c] = SKY
+                    invz[r, c] = 0.0
+                if want_amodal:
+                    stamp[r, c] = 0
     for j in range(k):
         r0 = max(span[j, 0], b0)
         r1 = min(span[j, 1], b1 - 1)
@@ -234,7 +247,7 @@ def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, 
 
 
 @njit(cache=True, nogil=True)
-def render_bands(rows, R, C, fy, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
+def render_bands(rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
                  ids, invz, stamp, amodal, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                  want_amodal, want_rgb, want_depth, want_road, want_inst):
     """Every band of rows: background, faces, then resolve, while it is in cache."""
@@ -248,7 +261,7 @@ def render_bands(rows, R, C, fy, cy, k, uv, fuv, face, plane, clamp, span, fsurf
                 break
         if not any_row:
             continue
-        _band(b0, b1, rows, R, C, fy, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
+        _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
               ids, invz, stamp, amodal, want_amodal)
         _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                       want_rgb, want_depth, want_road, want_inst)

@@ -31,14 +31,54 @@ class CameraSpec:
     mount_height_m: float = 1.5  # above the ground
     pitch_deg: float = 2.0       # positive looks down
     forward_offset_m: float = 0.5  # ahead of the ego centre
+    roll_deg: float = 0.0        # about the optical axis; positive: the camera's right side down
+    yaw_deg: float = 0.0         # offset from the ego's heading; positive: turned to the driver's right
 
     def _validate(self, path: str) -> None:
         check_range(path, "width", self.width, 32, 4096)
         check_range(path, "height", self.height, 32, 4096)
-        check_range(path, "fov_deg", self.fov_deg, 10.0, 150.0)
-        check_range(path, "mount_height_m", self.mount_height_m, 0.3, 5.0)
-        check_range(path, "pitch_deg", self.pitch_deg, -30.0, 45.0)
+        for name, (lo, hi) in CAMERA_LIMITS.items():
+            check_range(path, name, getattr(self, name), lo, hi)
         check_range(path, "forward_offset_m", self.forward_offset_m, -3.0, 3.0)
+
+
+# the documented limits of the camera's mount and intrinsics (docs/camera.md); camera_jitter ranges stay inside
+CAMERA_LIMITS = {"fov_deg": (10.0, 150.0), "mount_height_m": (0.3, 5.0), "pitch_deg": (-30.0, 45.0),
+                 "roll_deg": (-30.0, 30.0), "yaw_deg": (-45.0, 45.0)}
+# camera_jitter key -> the CameraSpec field it draws
+JITTER_FIELDS = {"height_m": "mount_height_m", "pitch_deg": "pitch_deg", "roll_deg": "roll_deg",
+                 "yaw_deg": "yaw_deg", "fov_deg": "fov_deg"}
+
+
+@dataclass(frozen=True)
+class CameraJitter:
+    """A scenario's `camera_jitter:` block: per-episode ranges `[lo, hi]` of the
+    camera's mount and field of view, drawn uniformly from the episode's seed
+    (envs.camera.draw_camera). A key left out keeps the scenario camera's value."""
+
+    height_m: tuple[float, float] | None = None
+    pitch_deg: tuple[float, float] | None = None
+    roll_deg: tuple[float, float] | None = None
+    yaw_deg: tuple[float, float] | None = None
+    fov_deg: tuple[float, float] | None = None
+
+    def _validate(self, path: str) -> None:
+        for key, name in JITTER_FIELDS.items():
+            r = getattr(self, key)
+            if r is None:
+                continue
+            lo, hi = CAMERA_LIMITS[name]
+            where = f"{path}.{key}" if path else key
+            if r[0] > r[1]:
+                raise ConfigError(where, f"[{r[0]:g}, {r[1]:g}] is reversed; allowed: [lo, hi] with lo <= hi "
+                                         f"within {lo:g} to {hi:g}")
+            if r[0] < lo or r[1] > hi:
+                raise ConfigError(where, f"[{r[0]:g}, {r[1]:g}] is out of range; allowed: [lo, hi] within "
+                                         f"{lo:g} to {hi:g}")
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """CameraSpec field -> (lo, hi) of the keys given."""
+        return {name: getattr(self, key) for key, name in JITTER_FIELDS.items() if getattr(self, key) is not None}
 
 
 @dataclass(frozen=True)
@@ -128,6 +168,7 @@ class ScenarioSpec:
     type: str | None = None  # optional label: no-target | single-target | multi-target
     pair: PairSpec | None = None  # optional: paired counterfactual episodes (sim_eval.metrics.paired)
     appearance: Appearance | None = None   # time of day, fog, rain, glare (envs.appearance); None: clear day
+    camera_jitter: CameraJitter | None = None   # per-episode camera mount / FOV ranges (envs.camera.draw_camera)
 
     def _validate(self, path: str) -> None:
         _choice(path, "family", self.family, FAMILIES)

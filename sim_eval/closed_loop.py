@@ -31,6 +31,7 @@ from sim_eval.rows import OUTCOMES, row_polygons  # noqa: F401 (OUTCOMES: also c
 from sim_eval.scoring import score
 from sim_eval.solvability import amodal_polygons, row_fields
 from sim_eval.stress.apply import Motion, Stressor
+from sim_eval.stress.camera import episode_camera
 from sim_eval.stress.conditions import parse_stress
 from sim_eval.stress.decoy import decoy_frame_fn
 
@@ -112,6 +113,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
         row["pair"] = {"id": spec.pair.id, "role": spec.pair.role}
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
+    spec = episode_camera(spec, cfg.stress, row)   # camera_jitter / camera_mount: the episode's true camera
     try:
         family = family_module(spec.family)
         scene = family.build_scene(spec)

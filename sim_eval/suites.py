@@ -314,6 +314,8 @@ def _plain(spec: ScenarioSpec) -> dict:
             del lm[k]
     if d.get("appearance") is None:      # clear day: no appearance block
         d.pop("appearance", None)
+    if d.get("camera_jitter") is None:   # a fixed camera: no camera_jitter block
+        d.pop("camera_jitter", None)
     return d
 
 

@@ -36,10 +36,13 @@ class Motion:
 
 
 def check_open_loop(stress: Stress) -> None:
-    """Temporal conditions need a frame history: a UserError in open loop."""
+    """Temporal conditions need a frame history, camera_mount a scene to render again: a UserError in open loop."""
     if stress.temporal:
         raise UserError(f"--stress {stress.temporal[0]}: needs a frame history; allowed in closed loop only "
                         "(sim-eval run)")
+    if stress.has("camera_mount"):
+        raise UserError("--stress camera_mount: moves the camera, so the scene is rendered again; allowed in "
+                        "closed loop only (sim-eval run); open-loop samples are rendered at their split's camera")
 
 
 class Stressor:
@@ -70,8 +73,8 @@ class Stressor:
         `depth`, `road` (read only) and `phase_m` (the ego's x: where the
         street lamps are) shade the scene appearance."""
         s = self.stress
-        if not s:
-            return rgb
+        if not any(c.kind in ("sensor", "control", "appearance") for c in s.conditions):
+            return rgb                        # clean, or only the instruction / the camera (camera_mount) vary
         if self.appearance is not None:       # the scene itself: before the sensor sees it
             if depth is None:
                 raise UserError(f"--stress {s.label}: scene appearance needs the depth buffer; these samples have none")

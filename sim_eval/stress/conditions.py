@@ -23,7 +23,8 @@ TEMPORAL = ("frame_lost", "rolling_latency")                       # need a fram
 INSTRUCTION = ("typos", "casing", "fillers", "homophones")         # sim_eval.stress.text
 CONTROL = ("text_only", "shuffled_image")                          # no severity
 APPEARANCE = ("dusk", "night", "fog", "rain", "sun_glare")          # scene appearance (envs.appearance)
-KNOWN = APPEARANCE + SENSOR + INSTRUCTION + CONTROL
+CAMERA = ("camera_mount",)          # the camera's mount and FOV drawn per episode (sim_eval.stress.camera); GT follows
+KNOWN = APPEARANCE + SENSOR + CAMERA + INSTRUCTION + CONTROL
 NOT_YET = ("day",)
 
 
@@ -46,7 +47,7 @@ class Condition:
     @property
     def kind(self) -> str:
         return ("instruction" if self.name in INSTRUCTION else "control" if self.name in CONTROL
-                else "appearance" if self.name in APPEARANCE else "sensor")
+                else "appearance" if self.name in APPEARANCE else "camera" if self.name in CAMERA else "sensor")
 
     def __str__(self) -> str:
         return self.name if self.severity is None else f"{self.name}:{self.severity}"
@@ -142,10 +143,12 @@ def parse_condition_list(values) -> list[Stress]:
 
 def default_conditions(closed_loop: bool) -> list[Stress]:
     """Every sensor corruption at severities 1, 3 and 5 (the temporal ones in
-    closed loop only), then dusk, night, fog and rain at severity 3."""
+    closed loop only), then dusk, night, fog and rain at severity 3, then
+    (closed loop) camera_mount at 3 and 5."""
     names = [n for n in SENSOR if closed_loop or n not in TEMPORAL]
     return ([Stress((Condition(n, s),)) for n in names for s in (1, 3, 5)]
-            + [Stress((Condition(n, 3),)) for n in ("dusk", "night", "fog", "rain")])
+            + [Stress((Condition(n, 3),)) for n in ("dusk", "night", "fog", "rain")]
+            + ([Stress((Condition("camera_mount", s),)) for s in (3, 5)] if closed_loop else []))
 
 
 def appearance_of(stress: Stress):
