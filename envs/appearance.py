@@ -15,6 +15,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from numba import njit
 
 from envs.config import ConfigError
 
@@ -77,82 +78,141 @@ def light_map(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float
 def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None, app: Appearance,
                      fov_deg: float = 64.0, seed: int = 0, phase_m: float = 0.0) -> np.ndarray:
     """The frame under `app` (rgb is not modified; depth/road only read).
-    Saturating uint8 OpenCV ops where it can (rain works in float32)."""
+    Saturating uint8 OpenCV ops and one fused pass for fog; the sky (infinite
+    depth) as a uint8 mask; the night light map at 1/4 resolution."""
     if app.is_clear_day:
         return rgb.copy()
     h, w = depth.shape
     img = rgb
     sky = None
     if app.time_of_day != "day":
-        sky = ~np.isfinite(depth)
+        sky = cv2.compare(depth, SKY_DEPTH, cv2.CMP_GT)                      # 255 where depth is infinite
     if app.time_of_day == "night":
         step = 4
         light = np.minimum(_small_light(depth, fov_deg, app.darkness, phase_m, step), 1.2)
         tint = (1.0, 0.95, 0.8)                                              # warm lamps
-        small = cv2.merge([np.clip(light * (200.0 * t), 0, 255).astype(np.uint8) for t in tint])
+        small = cv2.merge([cv2.convertScaleAbs(light, alpha=200.0 * t) for t in tint])
         img = cv2.multiply(img, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
-        img[sky] = NIGHT_SKY.astype(np.uint8)
+        cv2.copyTo(_flat(h, w, tuple(int(v) for v in NIGHT_SKY)), sky, img)
     elif app.time_of_day == "dusk":
         g = 0.65 - 0.3 * app.darkness
-        img = cv2.multiply(img, (1.05 * g, 0.85 * g, 0.7 * g, 0))
-        rows = np.nonzero(sky.any(axis=1))[0]
-        if len(rows):
-            t = np.linspace(0, 1, h, dtype=np.float32)[:, None]
-            grad = ((1 - t) * DUSK_SKY * 0.6 + t * DUSK_SKY).astype(np.uint8)        # (h, 3)
-            ys, xs = np.nonzero(sky[:rows.max() + 1])
-            img[ys, xs] = grad[ys]
+        img = cv2.transform(img, np.diag([1.05 * g, 0.85 * g, 0.7 * g]).astype(np.float32))   # saturating
+        cv2.copyTo(_dusk_sky(h, w), sky, img)
     if app.rain > 0:
         r = app.rain
-        f = img.astype(np.float32)
-        grey = f.mean(axis=2, keepdims=True)
-        f = (f * (1 - 0.35 * r) + grey * 0.35 * r) * (1 - 0.3 * r)             # darker, washed out
-        if road is not None:                                                   # wet road: a sheen of the sky
-            f[road] += 60.0 * r * (1.0 if app.time_of_day == "day" else 0.3)
-        f += _streaks(h, w, r, seed)[..., None]
-        img = np.clip(f, 0, 255).astype(np.uint8)
+        img = cv2.transform(img, _rain_matrix(round(r, 4)))                  # darker, washed out (saturating)
+        if road is not None:                                                 # wet road: a sheen of the sky
+            v = round(60.0 * r * (1.0 if app.time_of_day == "day" else 0.3))
+            img = cv2.add(img, (v, v, v, 0), mask=np.ascontiguousarray(road).view(np.uint8), dst=img)
+        v = round(45.0 * r)
+        img = cv2.add(img, (v, v, v, 0), mask=_streaks(h, w, r, seed), dst=img)
     if app.fog > 0:
-        t = cv2.exp((-FOG_BETA * app.fog) * np.minimum(depth, 1e4).astype(np.float32))
-        t8 = cv2.convertScaleAbs(t, alpha=255.0)
-        t3 = cv2.merge([t8, t8, t8])
         col = (205, 208, 212) if app.time_of_day == "day" else (120, 110, 105) if app.time_of_day == "dusk" \
             else (30, 32, 38)
-        img = cv2.add(cv2.multiply(img, t3, scale=1.0 / 255.0),
-                      cv2.multiply(cv2.bitwise_not(t3), (*col, 0), scale=1.0 / 255.0))
+        out = np.empty_like(img)
+        _fog_kernel(np.ascontiguousarray(img), np.ascontiguousarray(depth, dtype=np.float32),
+                    _fog_table(round(app.fog, 4)), _fog_colour_terms(col), out)
+        img = out
     if app.sun_glare > 0:
         img = cv2.add(img, _glare(h, w, round(app.sun_glare, 3)))
     return img if img is not rgb else rgb.copy()
 
 
+SKY_DEPTH = 3.0e38                   # depth above this is the sky (the renderer writes inf)
+FOG_TABLE_STEP = 1.0 / 16            # metres per entry of the fog transmission table (the kernel's 16 / m)
+FOG_TABLE_SIZE = 16384               # 0 - 1024 m; beyond (and the sky) the last entry
+
+
+@lru_cache(maxsize=8)
+def _fog_table(fog: float) -> np.ndarray:
+    """Transmission round(255 exp(-FOG_BETA fog d)) by depth in 1/16 m (within 1 grey
+    level of the exact value); the last entry (the far terrain and the sky) the limit 0."""
+    d = np.arange(FOG_TABLE_SIZE, dtype=np.float64) * FOG_TABLE_STEP + FOG_TABLE_STEP / 2
+    t = np.round(255.0 * np.exp(-FOG_BETA * fog * d)).astype(np.uint8)
+    t[-1] = 0
+    return t
+
+
+@lru_cache(maxsize=8)
+def _fog_colour_terms(col: tuple) -> np.ndarray:
+    """(3, 256): col (255 - t) + 127 per channel and transmission t."""
+    t = np.arange(256)
+    return np.array([c * (255 - t) + 127 for c in col], np.int32)
+
+
+@njit(cache=True, nogil=True)
+def _fog_kernel(img, depth, table, terms, out):
+    """out = (img t + col (255 - t)) / 255, t from the depth's table entry (one integer pass)."""
+    h, w = depth.shape
+    lim = np.float32((table.shape[0] - 1) / 16.0)           # 1 / FOG_TABLE_STEP entries per metre
+    for y in range(h):
+        dr = depth[y]
+        ir = img[y].reshape(-1)
+        orow = out[y].reshape(-1)
+        for x in range(w):
+            t = np.int32(table[int(min(dr[x], lim) * np.float32(16.0))])
+            for c in range(3):
+                v = np.int32(ir[3 * x + c]) * t + terms[c, t]
+                orow[3 * x + c] = (v + 1 + (v >> 8)) >> 8      # v / 255 for v < 65536
+
+
+@lru_cache(maxsize=8)
+def _rain_matrix(r: float) -> np.ndarray:
+    """Rain's colour transform: towards the pixel's grey by 0.35 r, then darker by 0.3 r."""
+    keep, dark = 1 - 0.35 * r, 1 - 0.3 * r
+    return ((np.eye(3) * keep + np.full((3, 3), 0.35 * r / 3.0)) * dark).astype(np.float32)
+
+
+@lru_cache(maxsize=4)
+def _flat(h: int, w: int, colour: tuple) -> np.ndarray:
+    return np.full((h, w, 3), colour, np.uint8)
+
+
+@lru_cache(maxsize=4)
+def _dusk_sky(h: int, w: int) -> np.ndarray:
+    """The dusk sky: an orange gradient down to the horizon, a full frame (copied where the sky is)."""
+    t = np.linspace(0, 1, h, dtype=np.float32)[:, None]
+    grad = ((1 - t) * DUSK_SKY * 0.6 + t * DUSK_SKY).astype(np.uint8)            # (h, 3)
+    return np.ascontiguousarray(np.broadcast_to(grad[:, None, :], (h, w, 3)))
+
+
+@lru_cache(maxsize=8)
+def _head_columns(w: int, h: int, fov_deg: float, step: int) -> np.ndarray:
+    xn, _ = _rays(w, h, fov_deg, step)
+    return (1.1 * np.exp(-(xn / 0.3) ** 2)).astype(np.float32)
+
+
 def _small_light(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
-    """The night light map at 1/step resolution (see light_map)."""
+    """The night light map at 1/step resolution (see light_map). A point is lit
+    by its nearest lamp only (the next is 12.5 m further: < 2e-4 of it)."""
     h, w = depth.shape
     zs = _small(depth, step)
     z = np.minimum(zs, 400.0).astype(np.float32)
     xn, yn = _rays(w, h, fov_deg, step)
     xn, yn = xn[:, :z.shape[1]], yn[:z.shape[0]]
-    lat = xn * z
+    lat = np.abs(xn * z)                                   # the kerbs are symmetric: the nearer kerb's lamps
     ambient = (0.16 - 0.11 * darkness) * np.exp(-z / 60.0)
-    head = 1.1 * np.exp(-(xn / 0.3) ** 2) * np.minimum(1.0, (9.0 / np.maximum(z, 1.0)) ** 2) * (yn > -0.02)
-    lamps = np.zeros_like(z)
+    head = _head_columns(w, h, fov_deg, step)[:, :z.shape[1]] * np.minimum(1.0, (9.0 / np.maximum(z, 1.0)) ** 2) \
+        * (yn > -0.02)
     first = -((phase_m % LAMP_SPACING_M))
-    for k in range(6):
-        lx = first + LAMP_SPACING_M * (k + 1)
-        for ly in LAMP_LATERAL_M:
-            lamps += np.exp(-((z - lx) ** 2 + (lat - ly) ** 2) / (2 * LAMP_RADIUS_M ** 2))
+    k = np.clip(np.round((z - first) / LAMP_SPACING_M), 1, 6)          # the nearest of the 6 lamps ahead
+    dz = z - (first + LAMP_SPACING_M * k)
+    dl = lat - LAMP_LATERAL_M[1]
+    lamps = np.exp(-(dz * dz + dl * dl) / (2 * LAMP_RADIUS_M ** 2))
     light = ambient + head + 0.95 * np.minimum(lamps, 1.0)
     light[~np.isfinite(zs)] = 0.0
     return light.astype(np.float32)
 
 
 def _streaks(h: int, w: int, rain: float, seed: int) -> np.ndarray:
-    """Rain streaks: short bright slanted lines (seeded per frame)."""
-    layer = np.zeros((h, w), np.float32)
+    """Rain streaks: short bright slanted lines (seeded per frame), as a uint8 mask drawn in one call."""
+    layer = np.zeros((h, w), np.uint8)
     rng = np.random.default_rng(seed)
     n = int(300 * rain * w * h / (1600 * 900)) + 1
     xs, ys = rng.integers(0, w, n), rng.integers(0, h, n)
     ln = (rng.uniform(0.02, 0.05, n) * h).astype(int)
-    for x, y, L in zip(xs, ys, ln):
-        cv2.line(layer, (int(x), int(y)), (int(x - L * 0.25), int(y + L)), 45.0 * rain, 1)
+    ends = np.stack([np.column_stack([xs, ys]), np.column_stack([(xs - ln * 0.25).astype(int), ys + ln])], axis=1)
+    cv2.polylines(layer, list(ends.astype(np.int32)), False, 255, 1)
     return layer
 
 
