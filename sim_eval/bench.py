@@ -12,7 +12,8 @@ from envs.highway import WORLDS
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from envs.spec import CameraSpec, ScenarioSpec
-from sim_eval.stress.bench import bench_appearance, bench_corruptions, corrupted_summary
+from sim_eval.stress.bench import (appearance_summary, bench_appearance, bench_clean_render, bench_corruptions,
+                                   corrupted_summary)
 from sim_eval.phase_timing import phase_split
 
 STANDARD_CURBSIDE = {
@@ -41,7 +42,8 @@ def _single_thread() -> None:
 def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
     """Frames/s of our renderer (every GT buffer) at 640x360 and 1600x900 and of
     highway-env's own top-down rgb_array render, on one scene in one run; and
-    ms per 1600x900 frame of each sensor corruption (severity 3)."""
+    CPU ms per 1600x900 frame of each sensor corruption (severities 1, 3, 5)
+    and appearance mode, beside the clean render's CPU ms (before and after)."""
     _single_thread()
     out: dict = {"frames": frames}
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
@@ -69,11 +71,18 @@ def bench_render(frames: int = 200, seconds: float | None = None) -> dict:
             fps = frames / (time.perf_counter() - t)
             key = f"render_fps_{w}x{h}" + ("" if reuse else "_fresh_buffers")
             out[key] = round(fps, 1)
-        if w == 1600:   # sensor corruptions on these frames: clean and corrupted fps in one run
-            fs = [r.render(scene, ego, movers) for ego, movers in states[:min(frames, 20)]]
-            fs = [(f.rgb.copy(), f.depth.copy(), f.road.copy()) for f in fs]
-            out.update(corrupted_summary(out["render_fps_1600x900"], bench_corruptions([f[0] for f in fs])))
-            out["appearance_ms_1600x900"] = bench_appearance(fs[:10])
+        if w == 1600:   # stress costs on these frames, as CPU ms next to the clean render's, in one run
+            r = Renderer(cam, reuse_buffers=True)
+            clean_ms = bench_clean_render(r, scene, states[:min(frames, 40)])
+            fs = [(f.rgb.copy(), f.depth.copy(), f.road.copy()) for f in [Renderer(cam).render(scene, ego, movers)
+                                                                          for ego, movers in states[:min(frames, 20)]]]
+            by_sev = bench_corruptions([f[0] for f in fs], severities=(1, 3, 5))
+            out["stress_cost_clock"] = "thread CPU time, OpenCV on one thread"
+            out["render_cpu_ms_1600x900"] = clean_ms
+            out.update(corrupted_summary(clean_ms, {k: v[1] for k, v in by_sev.items()}))
+            out["corruption_ms_by_severity_1600x900"] = {k: dict(zip(("1", "3", "5"), v)) for k, v in by_sev.items()}
+            out.update(appearance_summary(clean_ms, bench_appearance(fs[:10])))
+            out["render_cpu_ms_1600x900_after"] = bench_clean_render(r, scene, states[:min(frames, 40)])
     n_td = min(frames, 100)
     for (w, h) in ((640, 360), (1600, 900)):
         world.close()

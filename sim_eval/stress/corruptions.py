@@ -4,7 +4,9 @@ after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
 
 Per-pixel noise is cut from a per-process noise bank at an offset drawn from
 the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
-with saturating uint8 OpenCV ops. The whole-frame corruptions (camera crash,
+with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
+on the value) looked up in a (value, noise index) table in one pass
+(sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
 frame lost, rolling latency) live in sim_eval.stress.apply: they need the
 frame history."""
 from __future__ import annotations
@@ -15,6 +17,8 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+
+from sim_eval.stress import kernels as K
 
 # parameters per severity 1..5 (index 0 = severity 1); pixel values are 0-255
 GAUSSIAN_SIGMA = (0.08, 0.12, 0.18, 0.26, 0.38)          # ImageNet-C, on [0, 1]
@@ -63,6 +67,21 @@ def _named_lut(kind: str, severity: int) -> np.ndarray:
     raise KeyError(kind)
 
 
+@lru_cache(maxsize=16)
+def _noise_table(kind: str, severity: int) -> np.ndarray:
+    """(256, Z_LEVELS) uint8: the value v with noise z(q), saturated (cached)."""
+    i = severity - 1
+    v = np.arange(256, dtype=np.float64)[:, None]
+    z = K.z_of_index()[None, :]
+    if kind == "shot":
+        out = v + np.sqrt(v * 255.0 / SHOT_PHOTONS[i]) * z        # std sqrt(x / c) on [0, 1]
+    elif kind == "low_light":
+        out = _named_lut("low_light", severity).astype(np.float64)[:, None] + LOW_LIGHT_SIGMA[i] * z
+    else:
+        raise KeyError(kind)
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
 class _NoiseBank:
     """Standard normal noise larger than the frame, as saturating uint8 parts
     (positive, negative) per scale; a seed picks the crop offset."""
@@ -70,6 +89,13 @@ class _NoiseBank:
     def __init__(self):
         self._unit: dict = {}
         self._parts: dict = {}
+
+    def index(self, h: int, w: int) -> np.ndarray:
+        """The same normals as noise indices (kernels.table_noise)."""
+        key = ("index", h, w)
+        if key not in self._unit:
+            self._unit[key] = K.index_of_z(self.unit(h, w))
+        return self._unit[key]
 
     def unit(self, h: int, w: int) -> np.ndarray:
         key = (h, w)
@@ -92,9 +118,20 @@ class _NoiseBank:
 _BANK = _NoiseBank()
 
 
+def _offset(seed: int) -> tuple[int, int]:
+    return divmod(seed % ((_BANK_PAD + 1) ** 2), _BANK_PAD + 1)
+
+
 def _crop(bank: np.ndarray, h: int, w: int, seed: int) -> np.ndarray:
-    oy, ox = divmod(seed % ((_BANK_PAD + 1) ** 2), _BANK_PAD + 1)
+    oy, ox = _offset(seed)
     return bank[oy:oy + h, ox:ox + w]
+
+
+def _table_noise(img: np.ndarray, table: np.ndarray, seed: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    out = np.empty_like(img)
+    K.table_noise(np.ascontiguousarray(img), _BANK.index(h, w), *_offset(seed), table, out)
+    return out
 
 
 def _add_noise(img: np.ndarray, sigma: float, seed: int) -> np.ndarray:
@@ -111,28 +148,28 @@ def gaussian_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Photon noise: standard deviation sqrt(x / c) on [0, 1], brighter pixels noisier."""
     _check(img)
-    h, w = img.shape[:2]
-    unit = 16.0                                    # the bank holds |z| in 1/16 steps
-    pos, neg = _BANK.parts(h, w, unit)
-    std = cv2.LUT(img, _named_lut("shot_std", severity))       # per-pixel std in 0-255 units
-    p = cv2.multiply(_crop(pos, h, w, seed), std, scale=1.0 / unit)
-    n = cv2.multiply(_crop(neg, h, w, seed), std, scale=1.0 / unit)
-    return cv2.subtract(cv2.add(img, p), n)
+    return _table_noise(img, _noise_table("shot", severity), seed)
 
 
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     """An out-of-focus lens: two box passes (a tent, close to a disk of the
     radius), run at 1/d resolution (d = radius / 2) and scaled back up: the
-    blur leaves nothing the small image cannot hold."""
+    blur leaves nothing the small image cannot hold. The frame is padded
+    (edge pixels repeated) to a multiple of d, so the reduction is an exact
+    d x d average (OpenCV's fast path)."""
     _check(img)
     h, w = img.shape[:2]
     r = max(1, int(round(DEFOCUS_RADIUS[severity - 1] * w / 640.0)))
     d = max(1, r // 2)
-    small = img if d == 1 else cv2.resize(img, (max(1, w // d), max(1, h // d)), interpolation=cv2.INTER_AREA)
     rs = max(1, int(round(r / d)))
     k = (2 * rs + 1, 2 * rs + 1)
+    if d == 1:
+        return cv2.blur(cv2.blur(img, k), k)
+    pw, ph = (-w) % d, (-h) % d
+    padded = cv2.copyMakeBorder(img, 0, ph, 0, pw, cv2.BORDER_REPLICATE) if pw or ph else img
+    small = cv2.resize(padded, ((w + pw) // d, (h + ph) // d), interpolation=cv2.INTER_AREA)
     out = cv2.blur(cv2.blur(small, k), k)
-    return out if d == 1 else cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def focal_px(width: int, fov_deg: float) -> float:
@@ -164,10 +201,9 @@ def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
-    """Under-exposed: gain and gamma darken the frame, then sensor noise."""
+    """Under-exposed: gain and gamma darken the frame, then sensor noise (one table pass)."""
     _check(img)
-    dark = cv2.LUT(img, _named_lut("low_light", severity))
-    return _add_noise(dark, LOW_LIGHT_SIGMA[severity - 1], seed)
+    return _table_noise(img, _noise_table("low_light", severity), seed)
 
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -251,7 +287,7 @@ def _dirt_layer(seed: int, severity: int, h: int, w: int):
         return None
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     a = alpha[y0:y1, x0:x1, None]
-    keep = np.round(255.0 * (1.0 - a)).repeat(3, axis=2).astype(np.uint8)     # frame weight, 0-255
+    keep = np.ascontiguousarray(np.round(255.0 * (1.0 - a))[..., 0].astype(np.uint8))   # frame weight, 0-255
     dirt = np.round(col[y0:y1, x0:x1] * a).astype(np.uint8)                   # premultiplied dirt colour
     return (y0, y1, x0, x1), keep, dirt
 
@@ -265,7 +301,7 @@ def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     layer = _dirt_layer(int(seed), int(severity), h, w)
     if layer is not None:
         (y0, y1, x0, x1), keep, dirt = layer
-        out[y0:y1, x0:x1] = cv2.add(cv2.multiply(img[y0:y1, x0:x1], keep, scale=1.0 / 255.0), dirt)
+        K.blend_dirt(img, int(y0), int(x0), keep, dirt, out)
     return out
 
 
