@@ -25,6 +25,7 @@ import numpy as np
 
 from envs.errors import InputError
 from sim_eval.draw import GREEN, RED, blend_masks, draw_polygons
+from sim_eval.stress.camera import row_camera
 
 
 # --------------------------------------------------------------- pictures
@@ -123,7 +124,7 @@ class EpisodeReplay:
         from envs.render import Renderer
         self.spec, self.row = spec, row
         self.scene = family_module(spec.family).build_scene(spec)
-        self.renderer = Renderer(spec.camera, appearance=getattr(spec, "appearance", None))
+        self.renderer = Renderer(row_camera(spec, row), appearance=getattr(spec, "appearance", None))   # as drawn
         self.trajectory = row.get("trajectory") or []
 
     def frames(self, steps=None) -> Iterator[tuple[int, object]]:

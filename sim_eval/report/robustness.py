@@ -39,14 +39,16 @@ def heatmap_png(table: dict) -> bytes:
     return _png(fig)
 
 
-def gallery(frame: np.ndarray, depth, road, instruction: str, key: str, conditions: list[Stress],
-            other: np.ndarray | None = None, width: int = 320) -> list:
+def gallery(frame0: np.ndarray, depth0, road0, instruction: str, key: str, conditions: list[Stress],
+            other: np.ndarray | None = None, width: int = 320, remount=None) -> list:
     """(label, PNG bytes, caption) of the frame under each condition. Whole-frame
     conditions are run over a short moving sequence and shown at the first
-    step they change the frame."""
-    h, w = frame.shape[:2]
+    step they change the frame; camera_mount shows the frame re-rendered with
+    the drawn camera (`remount(stress)` -> rgb, depth, road)."""
+    h, w = frame0.shape[:2]
     out = []
     for st in conditions:
+        frame, depth, road = remount(st) if remount is not None and st.has("camera_mount") else (frame0, depth0, road0)
         stressor = Stressor(st, key, 64.0)
         shown = (lambda: other) if other is not None else (lambda: np.full_like(frame, 96))
         img = stressor.frame(frame, 0, other=shown, depth=depth, road=road)
@@ -91,10 +93,11 @@ def write_report(out_dir, table: dict, frame_info, conditions: list[Stress]) -> 
     out = Path(out_dir)
     png = heatmap_png(table)
     (out / HEATMAP_FILE).write_bytes(png)
-    frame, depth, road, instruction, key, other = frame_info
+    frame, depth, road, instruction, key, other, *extra = frame_info     # extra: the camera_mount re-render
     figs = "".join(f"<figure><img src='{_uri(p)}' alt='{html.escape(label)}'><figcaption><b>{html.escape(label)}"
                    f"</b><br>{html.escape(cap)}</figcaption></figure>"
-                   for label, p, cap in gallery(frame, depth, road, instruction, key, conditions, other))
+                   for label, p, cap in gallery(frame, depth, road, instruction, key, conditions, other,
+                                                remount=extra[0] if extra else None))
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>Robustness: {html.escape(str(table.get('policy')))}</title>
 <style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse;font-size:12px}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}} figure{{display:inline-block;margin:4px;width:330px;

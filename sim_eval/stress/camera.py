@@ -55,3 +55,12 @@ def camera_record(spec: ScenarioSpec) -> dict:
     c = spec.camera
     return {"mount_height_m": c.mount_height_m, "pitch_deg": c.pitch_deg, "roll_deg": c.roll_deg,
             "yaw_deg": c.yaw_deg, "fov_deg": c.fov_deg}
+
+
+def row_camera(spec: ScenarioSpec, row: dict) -> CameraSpec:
+    """The camera an episode ran with: the scenario's, with the drawn mount and
+    FOV its row records (`camera`), for re-rendering its frames."""
+    drawn = row.get("camera") if isinstance(row, dict) else None
+    if not isinstance(drawn, dict):
+        return spec.camera
+    return replace(spec.camera, **{k: float(v) for k, v in drawn.items() if k in _BASE.values()})

@@ -27,6 +27,7 @@ from sim_eval.run import load_episodes, run_suite
 from sim_eval.runid import check_out
 from sim_eval.runlog import write_json
 from sim_eval.stress.apply import check_open_loop
+from sim_eval.stress.camera import episode_camera
 from sim_eval.stress.conditions import Stress, default_conditions
 from sim_eval.stress.decoy import decoy_frame_fn
 from sim_eval.suites import suite_path
@@ -166,9 +167,10 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
 
 
 def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
-    """(rgb, depth, road, instruction, key, other rgb) the gallery shows under
-    each condition: the first episode's start frame (other: its decoy
-    episode's), or the split's first sample (other: the second's)."""
+    """(rgb, depth, road, instruction, key, other rgb[, remount]) the gallery
+    shows under each condition: the first episode's start frame (other: its
+    decoy episode's; remount: it re-rendered under camera_mount's drawn
+    camera), or the split's first sample (other: the second's)."""
     if specs:
         spec = specs[0]
         cam = spec.camera if not (cfg.camera_width and cfg.camera_height) else \
@@ -176,6 +178,12 @@ def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
         spec = replace(spec, camera=cam)
         scene = family_module(spec.family).build_scene(spec)
         f = Renderer(cam, appearance=spec.appearance).render(scene, tuple(scene.ego_start), [])
-        return f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id, decoy_frame_fn(spec)()
+
+        def remount(stress):                      # camera_mount: the start frame through the drawn camera
+            g = Renderer(episode_camera(spec, stress).camera, appearance=spec.appearance).render(
+                scene, tuple(scene.ego_start), [])
+            return g.rgb.copy(), g.depth.copy(), g.road.copy()
+        return (f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id, decoy_frame_fn(spec)(),
+                remount)
     first, *rest = list(eval_samples(split=split, n=2, seed=seed, resolution=resolution)[0])
     return first.rgb, first.depth, first.road, first.instruction, first.id, (rest[0] if rest else first).rgb
