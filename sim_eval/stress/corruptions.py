@@ -210,7 +210,9 @@ def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     _check(img)
     c = CONTRAST_FACTOR[severity - 1]
     mean = float(img[::8, ::8].mean())                     # the frame's mean grey, from a sparse grid
-    return cv2.convertScaleAbs(img, alpha=c, beta=round((1.0 - c) * mean))   # (x - mean) * c + mean, saturated
+    b = round((1.0 - c) * mean)
+    m = np.array([[c, 0, 0, b], [0, c, 0, b], [0, 0, c, b]], np.float32)
+    return cv2.transform(img, m)                           # (x - mean) * c + mean, saturated
 
 
 def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
