@@ -174,3 +174,15 @@ def test_camera_spec_limits_for_roll_and_yaw():
         from_dict(CameraSpec, {"roll_deg": 31}, "camera")
     with pytest.raises(ConfigError, match="camera.yaw_deg"):
         from_dict(CameraSpec, {"yaw_deg": -50}, "camera")
+
+
+def test_validate_cli_bad_camera_jitter_is_one_line_exit_2(tmp_path, capsys):
+    import yaml
+
+    from sim_eval.cli import main
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump({"scenarios": [dict(SCENARIO, camera_jitter={"yaw_deg": [10, -10]})]}))
+    rc = main(["validate", str(p)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "scenarios[0].camera_jitter.yaw_deg: [10, -10] is reversed" in err, err
+    assert len(err.splitlines()) == 1
