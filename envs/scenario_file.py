@@ -337,8 +337,10 @@ def plain_scenario(spec: ScenarioSpec) -> dict:
     for lm in d["landmarks"]:
         for k in [k for k, v in lm.items() if v is None]:
             del lm[k]
-    if d.get("appearance") is None:
+    if d.get("appearance") is None:      # clear day: no appearance block
         d.pop("appearance", None)
+    if d.get("camera_jitter") is None:   # a fixed camera: no camera_jitter block
+        d.pop("camera_jitter", None)
     return d
 
 

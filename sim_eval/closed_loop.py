@@ -35,6 +35,7 @@ from sim_eval.rows import OUTCOMES, row_polygons  # noqa: F401 (OUTCOMES: also c
 from sim_eval.scoring import score
 from sim_eval.solvability import amodal_polygons, row_fields
 from sim_eval.stress.apply import Motion, Stressor
+from sim_eval.stress.camera import episode_camera
 from sim_eval.stress.conditions import parse_stress
 from sim_eval.stress.decoy import decoy_frame_fn
 
@@ -151,6 +152,7 @@ def run_episode(spec: ScenarioSpec, policy: Policy, cfg: LoopConfig = LoopConfig
     row = _row_start(spec, policy, cfg)
     if cfg.camera_width and cfg.camera_height:
         spec = replace(spec, camera=replace(spec.camera, width=cfg.camera_width, height=cfg.camera_height))
+    spec = episode_camera(spec, cfg.stress, row)   # camera_jitter / camera_mount: the episode's true camera
     ep = _Episode(spec, policy, cfg, pool, clock, row, scenario_type(spec))
     try:
         _set_up(ep)

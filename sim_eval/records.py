@@ -159,6 +159,7 @@ class EpisodeRow(_Record):
     reads_ground_truth: bool = ABSENT
     stress: list = ABSENT
     pair: dict = ABSENT                 # {"id", "role"} of a paired episode
+    camera: dict = ABSENT               # the drawn mount and FOV (camera_jitter / camera_mount)
     policy_instruction: str = ABSENT    # what the policy was told, if a stress condition changed it
     solvable: bool | None = ABSENT      # sim_eval.solvability
     solvable_reason: str | None = ABSENT

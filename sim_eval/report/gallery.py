@@ -28,6 +28,7 @@ from envs.families import get_family, make_world
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from sim_eval.draw import GREEN, RED, blend_masks, draw_polygons
+from sim_eval.stress.camera import row_camera
 
 
 # --------------------------------------------------------------- pictures
@@ -124,7 +125,7 @@ class EpisodeReplay:
     def __init__(self, spec, row: dict):
         self.spec, self.row = spec, row
         self.scene = get_family(spec.family).build_scene(spec)
-        self.renderer = Renderer(spec.camera, appearance=getattr(spec, "appearance", None))
+        self.renderer = Renderer(row_camera(spec, row), appearance=getattr(spec, "appearance", None))   # as drawn
         self.trajectory = row.get("trajectory") or []
 
     def frames(self, steps=None) -> Iterator[tuple[int, object]]:
