@@ -110,11 +110,6 @@ class _SceneWorld:
         self.rng = rng
         super().__init__(None, render_mode)
 
-    def set_scene(self, scene: Scene, rng: np.random.Generator) -> None:
-        """Use another scene from the next reset on."""
-        self.scene = scene
-        self.rng = rng
-
     def advance(self, action) -> None:
         """One policy step of the dynamics (highway-env's `step` without its
         observation, reward and info, which nobody here reads: building the

@@ -73,9 +73,9 @@ def scenario_type(spec: ScenarioSpec) -> str:
 
 def _call(policy: Policy, obs, timeout: float, pool):
     """The policy's answer within `timeout` seconds. In the main thread an
-    interval timer interrupts a hung call (torch runs at full speed there; in a
-    helper thread its CPU kernels ran ~2x slower here); elsewhere a given
-    thread pool enforces the timeout."""
+    interval timer interrupts a hung call (torch's CPU kernels run at full
+    speed in the main thread, slower in a helper thread: docs/performance.md);
+    elsewhere a given thread pool enforces the timeout."""
     import signal
     import threading
     if pool is None and timeout and threading.current_thread() is threading.main_thread() \

@@ -224,9 +224,3 @@ def format_breakdown(summary: dict) -> str:
     lines.append(format_errors(summary))
     return "\n".join(lines)
 
-
-def iter_limit(it: Iterable, n: int | None) -> Iterator:
-    for i, x in enumerate(it):
-        if n is not None and i >= n:
-            return
-        yield x
