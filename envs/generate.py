@@ -231,7 +231,10 @@ def _present_but_no_target(kind: str, rng) -> tuple[Descriptor, list[LandmarkSpe
         if not fits("curbside", lm, lms):
             return None
         lms.append(lm)
-    return Descriptor(cat, color, side), lms
+    d = Descriptor(cat, color, side)
+    if matching_landmarks(d, lms) != [lms[-1].id]:    # another landmark fits the words: it would be a target
+        return None
+    return d, lms
 
 
 def no_target_episode(family: str, rng, kind: str, sid: str, seed: int) -> ScenarioSpec | None:

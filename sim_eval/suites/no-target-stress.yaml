@@ -271,39 +271,40 @@ scenarios:
     s_m: 0.0
   landmarks:
   - id: l0
-    category: truck
+    category: cyclist
     color: silver
-    side: left
-    s_m: 77.4
+    side: right
+    s_m: 27.1
+    place: lane
   - id: l1
     category: pedestrian
-    color: green
-    side: right
-    s_m: 75.3
-    place: curb
-  - id: l2
-    category: pedestrian
-    color: silver
-    side: right
+    color: black
+    side: left
     s_m: 34.4
     place: curb
-  - id: l3
+  - id: l2
     category: cone
     color: white
     side: right
-    s_m: 76.7
+    s_m: 60.6
+    place: curb
+  - id: l3
+    category: truck
+    color: yellow
+    side: right
+    s_m: 41.0
   - id: occluder
     category: bus
-    color: black
-    side: right
-    s_m: 52.70492109792853
+    color: white
+    side: left
+    s_m: 51.22013888956433
   - id: hidden
     category: cone
-    color: white
-    side: right
-    s_m: 59.50492109792853
+    color: blue
+    side: left
+    s_m: 58.02013888956433
     place: lane
-  instruction: Let's stop alongside the white cone on the right.
+  instruction: Alright, park directly behind the blue cone on the left now.
   targets: []
   max_steps: 150
   type: no-target

@@ -156,3 +156,17 @@ def test_a_written_scenario_file_loads_back_the_same_episodes(tmp_path):
     assert "camera" not in plain and "traffic" not in plain and "appearance" not in plain and "pair" not in plain
     assert "camera" in plain_scenario(G.expand_generate(GenerateSpec("curbside", 1, camera=CameraSpec(width=320)),
                                                         0)[0])
+
+
+@pytest.mark.parametrize("kind", ["behind_ego", "passes_out_of_view", "occluded"])
+def test_a_present_but_no_target_episode_has_no_other_landmark_that_fits_its_words(kind):
+    """The described landmark is out of reach (behind, passing, hidden); no other
+    landmark may fit the description, or the episode would have a target."""
+    made = 0
+    for i in range(150):
+        out = G._present_but_no_target(kind, np.random.default_rng([7, i]))
+        if out is not None:
+            d, lms = out
+            assert matching_landmarks(d, lms) == [lms[-1].id], (kind, i)
+            made += 1
+    assert made > 50
