@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from sim_eval.errors import UserError
+from sim_eval.gennav_augment import augment_samples, store_key_part
 
 DEFAULT_CACHE = Path(os.environ.get("SIM_EVAL_CACHE", Path.home() / ".cache" / "sim-eval")) / "gennav"
 
@@ -34,16 +35,19 @@ def _store_key(cfg, what: dict) -> str:
 
 def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000, seed=0, workers=2,
                    cache=None, progress=True):
-    """(train store, val store) for `sim-eval train`, built once and reused from the cache."""
+    """(train store, val store) for `sim-eval train`, built once and reused from the cache.
+    With `cfg.data.augment_stress` the training store holds stressed RGB
+    (sim_eval.gennav_augment; part of the cache key); the validation store stays clean."""
     import itertools
 
     from policies.gennav.data import Store, build_store, fit_rects_from_samples, prepare_split_stores
     cache = Path(cache or DEFAULT_CACHE)
+    aug = cfg.data.augment_stress
     if data is not None:
         from sim_eval.dataset import load_dataset
         ds = load_dataset(data)
         key = _store_key(cfg, {"data": str(Path(data).resolve()), "n": len(ds),
-                               "val": str(Path(val_data).resolve()) if val_data else None})
+                               "val": str(Path(val_data).resolve()) if val_data else None, **store_key_part(aug)})
         root = cache / f"data-{key}"
         if (root / "train" / "meta.json").exists() and (root / "val" / "meta.json").exists():
             return Store(root / "train"), Store(root / "val")
@@ -60,7 +64,12 @@ def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000
         rects = fit_rects_from_samples([SimpleNamespace(annotation=h["annotation"], rgb=h["rgb"]) for h in head],
                                        cfg.model)
         items = itertools.chain(head, (ds[i] for i in range(len(head), len(ds))))
+        labels: list = []
+        if aug is not None:   # the first n_tr items are the training part; the held-out rest stays clean
+            items = itertools.chain(augment_samples(itertools.islice(items, n_tr), aug, labels), items)
         tr = build_store(root / "train", items, n_tr, cfg.model, rects, seed, progress)
+        if aug is not None:
+            _write_labels(root / "train", labels)
         if val_data is None:
             va = build_store(root / "val", items, n_val, cfg.model, rects, seed, progress)
         else:
@@ -71,13 +80,22 @@ def prepare_stores(cfg, data=None, val_data=None, split=None, n=None, val_n=1000
         raise UserError(f"--split {split!r}: training uses --split train")
     from envs.samples import generator_fingerprint
     key = _store_key(cfg, {"split": split, "n": n, "val_n": val_n, "seed": seed,
-                           "generator": generator_fingerprint()})
+                           "generator": generator_fingerprint(), **store_key_part(aug)})
     root = cache / f"gen-{key}"
     if (root / "train" / "meta.json").exists() and (root / "val" / "meta.json").exists():
         return Store(root / "train"), Store(root / "val")
+    labels: list = []
+    transforms = {"train": lambda gen: augment_samples(gen, aug, labels)} if aug is not None else None
     st = prepare_split_stores(root, cfg.model, {"train": n, "val": val_n}, seed=seed, workers=workers,
-                              progress=progress)
+                              progress=progress, transforms=transforms)
+    if aug is not None:
+        _write_labels(root / "train", labels)
     return st["train"], st["val"]
+
+
+def _write_labels(store_root: Path, labels: list) -> None:
+    """The stress condition of each stored training sample (`clean` or NAME:SEVERITY), for inspection."""
+    (Path(store_root) / "augment.json").write_text(json.dumps(labels))
 
 
 def open_stores(root) -> tuple:

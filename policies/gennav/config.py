@@ -1,6 +1,7 @@
 """GENNAV configuration: frozen dataclasses that reject unknown keys.
 
-`GennavConfig` = `ModelConfig` (architecture and its switches) + `TrainConfig`.
+`GennavConfig` = `ModelConfig` (architecture and its switches) + `TrainConfig`
++ `DataConfig` (how the training store is built: stress augmentation, off by default).
 Build from a plain mapping with `config_from_dict` (YAML/JSON file via
 `load_config`); unknown keys, wrong types and bad choices are `ConfigError`s
 naming the field path. Two named presets: `preset("gennav")` (the fast default
@@ -163,9 +164,33 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class AugmentStressConfig:
+    """Stress augmentation of the training samples (sim_eval.gennav_augment): a
+    `share` of them, drawn from (seed, sample index), get one condition of the
+    pool `conditions` (default: every pixel corruption and every scene
+    appearance at severities 1-5); the rest stay clean. Only the RGB the
+    features are computed on changes; GT, depth and road stay exact."""
+
+    share: float = 0.7                 # share of the training samples stressed
+    conditions: Literal["default", "sensor", "appearance"] = "default"
+    seed: int = 0
+
+    def _validate(self, path: str) -> None:
+        check_range(path, "share", self.share, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How the training store is built (the validation store stays clean)."""
+
+    augment_stress: AugmentStressConfig | None = None   # off by default
+
+
+@dataclass(frozen=True)
 class GennavConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    data: DataConfig = field(default_factory=DataConfig)
 
 
 def _paper_dict() -> dict:

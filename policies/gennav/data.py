@@ -276,15 +276,19 @@ def fit_rects_from_samples(samples, cfg: ModelConfig) -> np.ndarray:
 
 def prepare_split_stores(out: str | Path, cfg: ModelConfig, splits: dict[str, int], seed: int = 0,
                          workers: int = 2, fit_n: int = 2000, rects: np.ndarray | None = None,
-                         progress: bool = True) -> dict[str, Store]:
+                         progress: bool = True, transforms: dict | None = None) -> dict[str, Store]:
     """Generate the GRiN-Sim splits with envs.samples and write one store per split.
-    LDPM rectangles are fitted on the first `fit_n` training samples' landmark boxes."""
+    LDPM rectangles are fitted on the first `fit_n` training samples' landmark boxes.
+    `transforms`: per split, a function from the sample iterator to the one stored
+    (e.g. stress augmentation of the RGB)."""
     import itertools
     from envs.samples import generate_split
     out = Path(out)
     stores = {}
     for split, n in splits.items():
         gen = generate_split(split, n, seed=seed, workers=workers)
+        if transforms and split in transforms:
+            gen = transforms[split](gen)
         if rects is None:
             if split != "train":
                 raise InputError("LDPM rectangles need the train split first")

@@ -27,7 +27,19 @@ def _cfg(args):
         over.setdefault("train", {})["seed"] = args.seed
     if args.max_minutes is not None:
         over.setdefault("train", {})["max_minutes"] = args.max_minutes
+    if args.augment_stress is not None:
+        over.setdefault("data", {})["augment_stress"] = {"share": args.augment_stress}
     return config_with_overrides(args.preset, args.config, over)
+
+
+def _share(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a share 0-1")
+    return v
 
 
 def _cmd_train(args) -> int:
@@ -74,6 +86,9 @@ def _add_train(sub) -> None:
     t.add_argument("--epochs", type=int, default=None)
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--max-minutes", type=float, default=None)
+    t.add_argument("--augment-stress", type=_share, nargs="?", const=0.7, default=None, metavar="SHARE",
+                   help="stress augmentation: this share of the training samples (default 0.7) get a sensor "
+                        "corruption or scene appearance (data.augment_stress; docs/results.md)")
     t.add_argument("--limit", type=int, default=None, help="use only the first N training samples")
     t.add_argument("--epoch-samples", type=int, default=None,
                    help="samples per epoch (a seeded random subset of the training samples)")
