@@ -106,3 +106,12 @@ def test_cli_flag_sets_the_config_and_rejects_a_bad_share(capsys):
     with pytest.raises(SystemExit) as e:
         main(["train", "--split", "train", "--n", "4", "--out", "x.pt", "--augment-stress", "2"])
     assert e.value.code == 2 and "expected a share 0-1" in capsys.readouterr().err
+
+
+def test_the_shipped_augmented_checkpoint_loads_by_name():
+    from policies.registry import make_policy
+    p = make_policy("gennav-aug")
+    assert p.name == "gennav-aug" and p.checkpoint.endswith("gennav-aug.pt")
+    assert p.cfg.data.augment_stress == AugmentStressConfig(share=0.7, conditions="default", seed=0)
+    meta = json.loads(default_checkpoint("gennav-aug").with_suffix(".json").read_text())
+    assert meta["command"].startswith("sim-eval train ") and "finetune-augment.json" in meta["command"]
