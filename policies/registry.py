@@ -312,6 +312,7 @@ REMOTE_OPTIONS = (
     Option("backoff_s", float, 0.2, 0.0, 60.0, help="first reconnect wait (doubles)"),
     Option("max_frame_mb", float, 64.0, 0.001, 1024.0, help="largest message accepted"),
     Option("batch", bool, True, help="send predict_batch as one infer_batch call"),
+    Option("shm", bool, True, help="same-host shared memory for the arrays when the server offers it"),
 )
 
 NOISY_ORACLE_OPTIONS = (

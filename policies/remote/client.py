@@ -1,7 +1,10 @@
 """`RemotePolicy`: a Policy whose answers come from a protocol-1 server.
 
 Lock-step: each call waits for its answer (the simulator does not advance
-meanwhile), so scores never depend on latency. A dropped connection is
+meanwhile), so scores never depend on latency. When the server offers the
+`shm` extension and runs on this host, the arrays go through a shared-memory
+segment per connection and only references cross the socket (`shm=false`
+turns this off; any failure to set it up falls back to plain frames). A dropped connection is
 re-opened with exponential backoff and the call re-sent (answers are
 deterministic in the observation); a call that is not answered within
 `timeout_s` fails and the connection is re-opened on the next call. Errors
@@ -23,8 +26,9 @@ from websockets.sync.client import connect
 
 from policies.base import Observation, Policy, Prediction, Requirements
 from policies.errors import PolicyError
+from policies.remote import shm
 from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation,
-                                      make_packer, pack, parse_metadata, unpack)
+                                      make_packer, metadata_extensions, pack, parse_metadata, unpack)
 
 TOO_BIG = 1009   # WebSocket close code: message too big
 # websockets >= 17 warns when connect() is used without `with` unless asked for the connection directly
@@ -44,7 +48,8 @@ class RemotePolicy(Policy):
     are the server's (ground truth is never sent, whatever the server says)."""
 
     def __init__(self, url: str | None = None, timeout_s: float = 30.0, connect_timeout_s: float = 10.0,
-                 retries: int = 3, backoff_s: float = 0.2, max_frame_mb: float = 64.0, batch: bool = True):
+                 retries: int = 3, backoff_s: float = 0.2, max_frame_mb: float = 64.0, batch: bool = True,
+                 shm: bool = True):
         if not url:
             raise PolicyError("policy 'remote' needs --policy-opt url=ws://HOST:PORT")
         parts = urlsplit(url)
@@ -53,6 +58,11 @@ class RemotePolicy(Policy):
         self.url, self.timeout_s, self.connect_timeout_s = url, float(timeout_s), float(connect_timeout_s)
         self.retries, self.backoff_s, self.use_batch = int(retries), float(backoff_s), bool(batch)
         self.max_size = int(max_frame_mb * 1024 * 1024)
+        self.use_shm = bool(shm)
+        self._host = parts.hostname
+        self._local: bool | None = None       # is the server on this host (resolved once, when offered shm)
+        self._seg: shm.ClientSegment | None = None
+        self._shm_usable = False              # this connection may use the segment (offered, local, accepted)
         self._health_url = f"{'https' if parts.scheme == 'wss' else 'http'}://{parts.hostname}:{parts.port}/healthz"
         self._ids = itertools.count(1)
         self._episodes = itertools.count(0)
@@ -84,15 +94,23 @@ class RemotePolicy(Policy):
             raise RemotePolicyError("connection", f"closed during the handshake ({exc})") from None
         self._ws = ws
         self.name, self.server_batch = name, batch
+        self._shm_usable = self.use_shm and shm.AVAILABLE and metadata_extensions(msg).get(shm.NAME) == shm.VERSION
+        if self._shm_usable and self._local is None:
+            self._local = shm.is_local_host(self._host)
+        self._shm_usable = self._shm_usable and bool(self._local)
         self.requirements = Requirements(req.rgb, req.depth, req.road, req.resolution, ground_truth=False)
 
     def _close(self) -> None:
         ws, self._ws = self._ws, None
+        seg, self._seg = self._seg, None
+        self._shm_usable = False
         if ws is not None:
             try:
                 ws.close()
             except Exception:  # noqa: BLE001 - closing a broken socket
                 pass
+        if seg is not None:
+            seg.close()
 
     def close(self) -> None:
         self._close()
@@ -109,6 +127,8 @@ class RemotePolicy(Policy):
         d["_ids"] = None
         d["_episodes"] = None
         d["_packer"] = None
+        d["_seg"] = None
+        d["_shm_usable"] = False
         return d
 
     def __setstate__(self, d):
@@ -138,18 +158,13 @@ class RemotePolicy(Policy):
                 if self._ws is None:
                     self._open()
                 self._send(message)
-                deadline = time.monotonic() + self.timeout_s
-                while True:
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise TimeoutError
-                    reply = unpack(self._ws.recv(timeout=left))
-                    rid = reply.get("id")
-                    if reply.get("type") == "error" and rid in (message["id"], None):
-                        raise RemotePolicyError("server_error", str(reply.get("message", ""))[:500])
-                    if rid == message["id"]:
-                        return reply
-                    # an answer to an earlier call that timed out: skip it
+                reply = self._await(message["id"], self.timeout_s)
+                if reply.get("type") == "error":
+                    raise RemotePolicyError("server_error", str(reply.get("message", ""))[:500])
+                return reply
+            except shm.ShmError as exc:
+                self._close()                # the next call opens a new connection and a new segment
+                raise RemotePolicyError("connection", f"shared memory: {exc}") from None
             except TimeoutError:
                 self._close()
                 raise RemotePolicyError("timeout", f"no answer within {self.timeout_s:g} s") from None
@@ -178,9 +193,54 @@ class RemotePolicy(Policy):
             time.sleep(self.backoff_s * 2 ** attempt)
             attempt += 1
 
+    def _await(self, mid: int, timeout: float) -> dict:
+        """The answer to call `mid` (or an error without an id); answers to earlier calls that timed out
+        are skipped. TimeoutError when nothing comes in time."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError
+            reply = unpack(self._ws.recv(timeout=left))
+            rid = reply.get("id")
+            if rid == mid or (rid is None and reply.get("type") == "error"):
+                return reply
+
+    def _attach_segment(self, need: int) -> None:
+        """Offer the server a segment of at least `need` bytes; plain frames for this connection if it cannot
+        be made or the server cannot map it (another host, another /dev/shm, a refusal)."""
+        old, self._seg = self._seg, None
+        if old is not None:
+            old.close()
+        try:
+            seg = shm.ClientSegment(max(need, 1 << 20) + (need >> 3))
+        except shm.ShmError:
+            self._shm_usable = False
+            return
+        try:
+            mid = next(self._ids)
+            self._ws.send(pack(seg.attach_message(mid)))
+            reply = self._await(mid, self.connect_timeout_s)
+        except BaseException:
+            seg.close()
+            raise
+        seg.unlink()                         # mapped by the server (or refused): the name is not needed any more
+        if reply.get("type") != "shm_attached":
+            seg.close()
+            self._shm_usable = False
+            return
+        self._seg = seg
+
     def _send(self, message: dict) -> None:
         """Pack into one reused buffer (a fresh 4 MB buffer per 1600x900 frame cost more in page
-        faults than the packing itself) and send it."""
+        faults than the packing itself) and send it; with a segment, the arrays go there first."""
+        if self._shm_usable and "obs" in message:
+            obs = message["obs"]
+            need = shm.needed_bytes(obs if isinstance(obs, list) else [obs])
+            if self._seg is None or self._seg.size < need:
+                self._attach_segment(need)
+            if self._seg is not None:
+                message = dict(message, obs=self._seg.place(obs))
         if self._packer is None:
             self._packer = make_packer()
         self._packer.reset()

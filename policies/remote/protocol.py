@@ -42,7 +42,12 @@ def _pack_default(obj):
     raise TypeError(f"cannot send {type(obj).__name__} over the remote protocol")
 
 
-def _unpack_hook(obj: dict):
+def _unpack_hook(obj: dict, segment=None):
+    if obj.get("__shm__") is True:            # extension shm: an array in the connection's segment
+        if segment is None:
+            raise ProtocolError("a shared-memory array reference arrived, but no segment is attached "
+                                "(send shm_attach first)")
+        return segment.resolve(obj)
     if obj.get("__ndarray__") is True:
         dtype, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
         if dtype not in ALLOWED_DTYPES:
@@ -68,12 +73,14 @@ def pack(message: dict) -> bytes:
     return msgpack.packb(message, default=_pack_default, use_bin_type=True)
 
 
-def unpack(frame) -> dict:
-    """One frame as a message map; ProtocolError if it is not one."""
+def unpack(frame, segment=None) -> dict:
+    """One frame as a message map; ProtocolError if it is not one. `segment` (a
+    `shm.ServerSegment`) resolves the shm extension's array references."""
     if isinstance(frame, str):
         raise ProtocolError("a text frame arrived; protocol 1 uses binary msgpack frames")
+    hook = _unpack_hook if segment is None else (lambda obj: _unpack_hook(obj, segment))
     try:
-        msg = msgpack.unpackb(frame, raw=False, object_hook=_unpack_hook, strict_map_key=True)
+        msg = msgpack.unpackb(frame, raw=False, object_hook=hook, strict_map_key=True)
     except ProtocolError:
         raise
     except Exception as exc:  # noqa: BLE001 - msgpack raises several kinds
@@ -185,12 +192,21 @@ def decode_prediction(p, size: tuple[int, int] | None = None) -> Prediction:
 # metadata
 # ---------------------------------------------------------------------------
 
-def metadata(policy_name: str, req: Requirements, max_batch: int) -> dict:
-    return {"type": "metadata", "protocol": PROTOCOL, "policy": policy_name,
-            "requirements": {"rgb": bool(req.rgb), "depth": bool(req.depth), "road": bool(req.road),
-                             "resolution": None if req.resolution is None else [int(v) for v in req.resolution],
-                             "ground_truth": False},
-            "batch": int(max_batch)}
+def metadata(policy_name: str, req: Requirements, max_batch: int, extensions: dict | None = None) -> dict:
+    msg = {"type": "metadata", "protocol": PROTOCOL, "policy": policy_name,
+           "requirements": {"rgb": bool(req.rgb), "depth": bool(req.depth), "road": bool(req.road),
+                            "resolution": None if req.resolution is None else [int(v) for v in req.resolution],
+                            "ground_truth": False},
+           "batch": int(max_batch)}
+    if extensions:
+        msg["extensions"] = dict(extensions)       # optional; clients that do not know a key ignore it
+    return msg
+
+
+def metadata_extensions(msg: dict) -> dict:
+    """The optional extensions a server offers ({name: version}); {} when absent or not a map."""
+    ext = msg.get("extensions")
+    return {k: v for k, v in ext.items() if isinstance(k, str)} if isinstance(ext, dict) else {}
 
 
 def parse_metadata(msg: dict) -> tuple[str, Requirements, int]:

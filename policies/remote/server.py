@@ -26,6 +26,7 @@ from websockets.exceptions import ConnectionClosed
 
 from policies.base import Policy
 from policies.errors import PolicyError
+from policies.remote import shm
 from policies.remote.protocol import (ProtocolError, decode_observation, encode_prediction, metadata, pack,
                                       unpack)
 
@@ -36,7 +37,8 @@ class ServerConfig:
     port: int = 8765              # 0: any free port
     max_batch: int = 8            # most calls answered by one predict_batch
     max_wait_ms: float = 2.0      # how long the first call of a batch waits for company
-    max_frame_mb: float = 64.0    # largest message accepted from a client
+    max_frame_mb: float = 64.0    # largest message (and shared-memory segment) accepted from a client
+    shm: bool = True              # offer the same-host shared-memory extension (docs/remote-protocol.md)
 
     def __post_init__(self):
         if not 0 <= int(self.port) <= 65535:
@@ -64,6 +66,7 @@ class PolicyServer:
         self.calls = 0
         self.batches = 0
         self.clients = 0
+        self.segments_attached = 0
         self._model = futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-eval-policy")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
@@ -79,20 +82,45 @@ class PolicyServer:
         return None
 
     async def _handler(self, ws) -> None:
-        await ws.send(pack(metadata(self.policy.name, self.policy.requirements, self.cfg.max_batch)))
+        offer = {shm.NAME: shm.VERSION} if self.cfg.shm and shm.AVAILABLE else None
+        await ws.send(pack(metadata(self.policy.name, self.policy.requirements, self.cfg.max_batch, offer)))
         self.clients += 1
+        segment = None                       # this connection's shared-memory segment (extension shm)
         try:
             async for frame in ws:
                 try:
-                    msg = unpack(frame)
+                    msg = unpack(frame, segment)
                 except ProtocolError as exc:
                     await ws.send(pack({"type": "error", "id": None, "message": str(exc)}))
+                    continue
+                if msg["type"] == "shm_attach":   # in order: the calls after it refer to the new segment
+                    if segment is not None:
+                        segment.close()
+                    segment, reply = self._attach(ws, msg, offer is not None)
+                    await ws.send(pack(reply))
                     continue
                 asyncio.ensure_future(self._answer(ws, msg))   # answers may overlap: ids pair them
         except ConnectionClosed:
             pass
         finally:
             self.clients -= 1
+            if segment is not None:
+                segment.close()
+
+    def _attach(self, ws, msg: dict, offered: bool):
+        """(segment or None, the answer) for a client's shm_attach."""
+        mid = msg.get("id") if isinstance(msg.get("id"), int) else None
+        try:
+            if not offered:
+                raise ProtocolError("this server does not offer the shm extension")
+            peer = ws.remote_address[0] if ws.remote_address else ""
+            if not shm.is_local_address(peer):
+                raise ProtocolError(f"shm needs a client on this host (the client is at {peer})")
+            segment = shm.ServerSegment(msg, int(self.cfg.max_frame_mb * 2**20))
+        except ProtocolError as exc:
+            return None, {"type": "error", "id": mid, "message": str(exc)}
+        self.segments_attached += 1
+        return segment, {"type": "shm_attached", "id": mid}
 
     async def _answer(self, ws, msg: dict) -> None:
         kind, mid = msg.get("type"), msg.get("id")

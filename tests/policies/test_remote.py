@@ -2,9 +2,14 @@
 and `serve` (batching several clients with answers identical to unbatched)."""
 from __future__ import annotations
 
+import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +17,7 @@ import pytest
 from envs.spec import CameraSpec
 from policies.base import GroundTruth, Observation
 from policies.registry import PolicyError, make_policy
+from policies.remote import shm
 from policies.remote.client import RemotePolicy, RemotePolicyError
 from policies.remote.protocol import ProtocolError, decode_prediction, pack, unpack
 from policies.remote.server import PolicyServer, ServerConfig
@@ -188,3 +194,175 @@ def test_a_server_that_goes_away_mid_run_gives_a_connection_error():
     with pytest.raises(RemotePolicyError) as e:
         rp.predict(obs())
     assert e.value.reason == "connection"
+
+
+# -- the same-host shared-memory extension ----------------------------------------------------------------------
+def own_segments() -> list[str]:
+    """Segments of this process left in /dev/shm (the client unlinks its own once the server maps it)."""
+    return sorted(p.name for p in Path("/dev/shm").glob(f"{shm.PREFIX}{os.getpid()}-*"))
+
+
+def mapped_segments(pid: int | str = "self") -> list[str]:
+    return [line for line in Path(f"/proc/{pid}/maps").read_text().splitlines() if f"/{shm.PREFIX}" in line]
+
+
+def same(a, b) -> bool:
+    return a.exist_prob == b.exist_prob and len(a.polygons) == len(b.polygons) and \
+        all(np.array_equal(p, q) for p, q in zip(a.polygons, b.polygons))
+
+
+needs_shm = pytest.mark.skipif(not (shm.AVAILABLE and Path("/dev/shm").is_dir()), reason="POSIX shared memory")
+
+
+@needs_shm
+def test_shm_carries_the_arrays_on_the_same_host_with_identical_answers():
+    local = make_policy("random", seed=4)
+    with PolicyServer(make_policy("random", seed=4), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        for i, (w, h, depth) in enumerate(((320, 180, True), (1600, 900, False), (320, 180, False))):
+            o = obs(w, h, depth=depth, sid=f"s-{i}")
+            assert same(local.predict(o), rp.predict(o))
+        assert rp._seg is not None and srv.segments_attached == 2       # grown once, for 1600x900
+        batch = [obs(sid=f"b-{i}", depth=True) for i in range(3)]
+        assert all(same(p, q) for p, q in zip([local.predict(o) for o in batch], rp.predict_batch(batch)))
+        assert own_segments() == []                                     # unlinked as soon as the server mapped it
+        assert mapped_segments()                                        # both ends map it while connected
+        rp.close()
+        deadline = time.monotonic() + 5
+        while mapped_segments() and time.monotonic() < deadline:       # the server drops its mapping on close
+            time.sleep(0.05)
+        assert mapped_segments() == []
+
+
+@needs_shm
+def test_the_server_copies_shm_arrays_out():
+    kept = []
+
+    class Keeper(type(make_policy("lane-ahead"))):
+        def _predict(self, o):
+            kept.append(o.rgb)
+            return super()._predict(o)
+    with PolicyServer(Keeper(), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        a, b = obs(instruction="one"), obs(instruction="two")
+        b.rgb[:] = 7
+        rp.predict(a)
+        rp.predict(b)
+        assert rp._seg is not None and not np.array_equal(kept[0], kept[1]) and (kept[1] == 7).all()
+
+
+@needs_shm
+@pytest.mark.parametrize("how", ["server_without_it", "client_opts_out", "another_host", "other_dev_shm",
+                                 "old_server"])
+def test_shm_falls_back_to_plain_frames(fake, monkeypatch, how):
+    cfg = ServerConfig(port=0, shm=how != "server_without_it")
+    if how == "another_host":
+        monkeypatch.setattr(shm, "is_local_host", lambda host: False)
+    if how == "other_dev_shm":        # the server cannot open the segment (another host or container)
+        monkeypatch.setattr(shm, "_attach_untracked", lambda name: (_ for _ in ()).throw(FileNotFoundError(name)))
+    if how == "old_server":
+        rp = RemotePolicy(fake("ok").url)
+        assert rp.predict(obs(depth=True)).exist_prob == 0.9 and rp._seg is None
+        return
+    local = make_policy("random", seed=2)
+    with PolicyServer(make_policy("random", seed=2), cfg) as srv:
+        rp = RemotePolicy(srv.url, shm=how != "client_opts_out")
+        for i in range(3):
+            o = obs(sid=f"s-{i}", depth=True)
+            assert same(local.predict(o), rp.predict(o))
+        assert rp._seg is None and srv.segments_attached == 0 and own_segments() == []
+        rp.close()
+
+
+def test_the_server_refuses_shm_from_another_host():
+    srv = PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0))
+
+    class Peer:
+        remote_address = ("192.0.2.1", 40000)          # TEST-NET-1: never this machine
+    seg, reply = srv._attach(Peer(), {"type": "shm_attach", "id": 3, "name": "sim-eval-1-x", "size": 4096,
+                                      "nonce": b"\0" * 16}, True)
+    assert seg is None and reply["type"] == "error" and reply["id"] == 3 and "on this host" in reply["message"]
+    seg, reply = srv._attach(Peer(), {"type": "shm_attach", "id": 4}, False)
+    assert "does not offer" in reply["message"]
+
+
+@needs_shm
+def test_a_segment_that_vanishes_gives_one_policy_error_then_recovers():
+    with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        rp.predict(obs())
+        rp._seg._shm.close()                                  # the client's mapping is gone
+        with pytest.raises(RemotePolicyError) as e:
+            rp.predict(obs())
+        assert e.value.reason == "connection" and "shared memory" in str(e.value) and "\n" not in str(e.value)
+        assert rp.predict(obs()).exist_prob == 1.0 and rp._seg is not None   # a new connection, a new segment
+        assert srv.segments_attached == 2
+
+
+@needs_shm
+def test_a_segment_that_vanishes_before_the_server_maps_it_falls_back(monkeypatch):
+    offer = shm.ClientSegment.attach_message
+
+    def vanish(self, mid):
+        self.unlink()
+        return offer(self, mid)
+    monkeypatch.setattr(shm.ClientSegment, "attach_message", vanish)
+    with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        assert rp.predict(obs()).exist_prob == 1.0 and rp._seg is None and srv.segments_attached == 0
+
+
+@needs_shm
+def test_a_segment_too_small_gives_one_policy_error(monkeypatch):
+    with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)) as srv:
+        rp = RemotePolicy(srv.url)
+        rp.predict(obs())
+        # the client's own check: the observation does not fit (as if the segment had shrunk)
+        rp._seg.size = shm.HEADER + 100
+        monkeypatch.setattr(shm, "needed_bytes", lambda maps: 0)
+        with pytest.raises(RemotePolicyError) as e:
+            rp.predict(obs())
+        assert e.value.reason == "connection" and "too small" in str(e.value)
+        monkeypatch.undo()
+        # the server's check: a reference beyond the segment it mapped
+        rp.predict(obs())
+        ref = {"__shm__": True, "offset": rp._seg.size, "dtype": "|u1", "shape": [180, 320, 3]}
+        o = {"instruction": "x", "sample_id": "s", "camera": {"width": 320, "height": 180, "fov_deg": 60.0,
+                                                                 "mount_height_m": 1.5, "pitch_deg": 0.0},
+             "rgb": ref}
+        rp._ws.send(pack({"type": "infer", "id": 10_000, "obs": o}))
+        reply = unpack(rp._ws.recv(timeout=5))
+        assert reply["type"] == "error" and "lies outside segment" in reply["message"]
+        assert "\n" not in reply["message"]
+        rp._close()
+        # and a reference on a connection without a segment
+        plain = RemotePolicy(srv.url, shm=False)
+        plain._ws.send(pack({"type": "infer", "id": 1, "obs": dict(o, rgb=dict(ref, offset=64))}))
+        assert "no segment is attached" in unpack(plain._ws.recv(timeout=5))["message"]
+
+
+@needs_shm
+def test_a_killed_client_leaves_no_segment():
+    with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)) as srv:
+        code = ("import sys, time, numpy as np\n"
+                "from tests.policies.test_remote import obs\n"
+                "from policies.remote.client import RemotePolicy\n"
+                f"rp = RemotePolicy({srv.url!r})\n"
+                "rp.predict(obs(1600, 900))\n"
+                "print(rp._seg.name, flush=True)\n"
+                "time.sleep(60)\n")
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[2])]
+                                                          + [os.environ.get("PYTHONPATH", "")]))
+        child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+        try:
+            name = child.stdout.readline().strip()
+            assert name.startswith(f"{shm.PREFIX}{child.pid}-")
+            assert any(name in line for line in mapped_segments())        # the server maps it
+        finally:
+            child.send_signal(signal.SIGKILL)
+            child.wait(10)
+        assert not Path("/dev/shm", name).exists()
+        deadline = time.monotonic() + 10
+        while any(name in line for line in mapped_segments()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(name in line for line in mapped_segments())       # memory released with the connection

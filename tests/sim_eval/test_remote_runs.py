@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from policies.registry import make_policy
+from policies.remote import shm
 from policies.remote.server import PolicyServer, ServerConfig
 from sim_eval.backends import PolicySpec, run_parallel
 from sim_eval.cli import main
@@ -51,17 +52,30 @@ def server():
         yield srv
 
 
-def test_remote_gives_the_in_process_rows_on_smoke(specs, reference, server, tmp_path):
-    run_suite(specs, make_policy("remote", url=server.url), tmp_path, cfg=CFG, quiet=True)
+def segments() -> set[str]:
+    """Shared-memory segments of the remote fast path in /dev/shm (each client unlinks its own once mapped)."""
+    return {p.name for p in Path("/dev/shm").glob("sim-eval-*")}
+
+
+@pytest.mark.parametrize("use_shm", [True, False])
+def test_remote_gives_the_in_process_rows_on_smoke(specs, reference, server, tmp_path, use_shm):
+    before, attached = segments(), server.segments_attached
+    policy = make_policy("remote", url=server.url, shm=use_shm)
+    run_suite(specs, policy, tmp_path, cfg=CFG, quiet=True)
+    policy.close()
     got = rows(tmp_path)
     assert len(got) == 10 and got == reference
     assert sum(len(r["frames"]) for r in got.values()) > 20
+    assert (server.segments_attached > attached) == (use_shm and shm.AVAILABLE)   # the fast path, or not
+    assert segments() <= before                                                  # nothing left in /dev/shm
 
 
 def test_remote_gives_the_in_process_rows_on_two_workers(specs, reference, server, tmp_path):
+    before, attached = segments(), server.segments_attached
     summary = run_parallel(specs, PolicySpec.of("remote", options={"url": server.url}), tmp_path, backend="local",
                            workers=2, cfg=CFG, quiet=True)
     assert rows(tmp_path) == reference and summary["n"] == 10
+    assert server.segments_attached >= attached + (2 if shm.AVAILABLE else 0) and segments() <= before
     raw, _ = read_rows(tmp_path / "results.jsonl")
     assert all("server_ms" in f for r in raw for f in r["frames"])    # the server's time beside ours
 
