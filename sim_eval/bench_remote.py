@@ -7,7 +7,11 @@ ratio and the difference are the figures).
   process on 127.0.0.1, at 640x360 RGB + depth and at 1600x900 RGB; median
   ms per call and the overhead (remote - in-process).
 - Closed loop: a suite with `loop_policy` in-process and served, episodes/min
-  of each and their ratio.
+  of each and their ratio (runs in the order in-process, remote, remote,
+  in-process, so a load that drifts during the benchmark hits both alike).
+
+Calls are interleaved too. `shm=False` measures the plain protocol-1 frames
+(the client does not use the shared-memory extension).
 """
 from __future__ import annotations
 
@@ -86,54 +90,58 @@ class ServerProcess:
         self.close()
 
 
-def _median_ms(policy: Policy, obs: Observation, calls: int) -> float:
-    policy.predict(obs)                                   # warm-up (connection, caches)
-    ts = []
+def _median_ms(policies: list[Policy], obs: Observation, calls: int) -> list[float]:
+    """Median ms per call of each policy, their calls interleaved (so a change of load hits all alike)."""
+    for p in policies:
+        p.predict(obs)                                    # warm-up (connection, segment, caches)
+    ts: list[list[float]] = [[] for _ in policies]
     for _ in range(calls):
-        t = time.perf_counter()
-        policy.predict(obs)
-        ts.append((time.perf_counter() - t) * 1000)
-    return float(np.median(ts))
+        for p, t_p in zip(policies, ts):
+            t = time.perf_counter()
+            p.predict(obs)
+            t_p.append((time.perf_counter() - t) * 1000)
+    return [float(np.median(t_p)) for t_p in ts]
 
 
 def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = None, loop_policy: str = "gennav",
-                 checkpoint: str | None = None) -> dict:
+                 checkpoint: str | None = None, shm: bool = True) -> dict:
     from sim_eval.closed_loop import LoopConfig
     from sim_eval.run import load_episodes, run_suite
     from sim_eval.suites import suite_path
     rng = np.random.default_rng(0)
-    out: dict = {"calls": calls}
+    out: dict = {"calls": calls, "shm": shm}
     for label, w, h, depth in CONFIGS:
         cam = CameraSpec(width=w, height=h)
         obs = Observation("Park behind the red car on the right.", rng.integers(0, 255, (h, w, 3), np.uint8), cam,
                           np.full((h, w), 20.0, np.float32) if depth else None, None, None, "bench-0")
         local = ProbePolicy(depth=depth)
         with ServerProcess("sim_eval.bench_remote:ProbePolicy", {"depth": str(depth).lower()}) as srv:
-            remote = make_policy("remote", url=srv.url)
-            inproc, rem = _median_ms(local, obs, calls), _median_ms(remote, obs, calls)
+            remote = make_policy("remote", url=srv.url, shm=shm)
+            inproc, rem = _median_ms([local, remote], obs, calls)
             remote.close()
         out[f"ms_per_call_inprocess_{label}"] = round(inproc, 3)
         out[f"ms_per_call_remote_{label}"] = round(rem, 3)
         out[f"overhead_ms_{label}"] = round(rem - inproc, 3)
     specs = load_episodes(suite_path(suite), episodes)
     cfg = LoopConfig()
-    with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp:
-        local = make_policy(loop_policy, checkpoint=checkpoint)
-        run_suite(specs[:1], local, Path(tmp) / "warm-up", cfg=cfg, quiet=True)   # JIT kernels and caches loaded
-        t = time.perf_counter()
-        a = run_suite(specs, local, Path(tmp) / "inprocess", cfg=cfg, quiet=True)
-        wall_in = time.perf_counter() - t
-        with ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
-            remote = make_policy("remote", url=srv.url)
-            run_suite(specs[:1], remote, Path(tmp) / "warm-up-remote", cfg=cfg, quiet=True)
+    wall = {"inprocess": 0.0, "remote": 0.0}
+    outcomes = {}
+    with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp, \
+            ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
+        policies = {"inprocess": make_policy(loop_policy, checkpoint=checkpoint),
+                    "remote": make_policy("remote", url=srv.url, shm=shm)}
+        for kind, policy in policies.items():
+            run_suite(specs[:1], policy, Path(tmp) / f"warm-up-{kind}", cfg=cfg, quiet=True)   # JIT, caches
+        for i, kind in enumerate(("inprocess", "remote", "remote", "inprocess")):   # ABBA: load drift cancels
             t = time.perf_counter()
-            b = run_suite(specs, remote, Path(tmp) / "remote", cfg=cfg, quiet=True)
-            wall_rem = time.perf_counter() - t
-            remote.close()
-    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs),
-                "episodes_per_min_inprocess": round(60 * len(specs) / wall_in, 2),
-                "episodes_per_min_remote": round(60 * len(specs) / wall_rem, 2),
-                "remote_over_inprocess": round(wall_in / wall_rem, 3),
-                "same_outcomes": a.get("outcomes") == b.get("outcomes")})
+            summary = run_suite(specs, policies[kind], Path(tmp) / f"{i}-{kind}", cfg=cfg, quiet=True)
+            wall[kind] += time.perf_counter() - t
+            outcomes.setdefault(kind, summary.get("outcomes"))
+        policies["remote"].close()
+    n = 2 * len(specs)
+    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA",
+                "episodes_per_min_inprocess": round(60 * n / wall["inprocess"], 2),
+                "episodes_per_min_remote": round(60 * n / wall["remote"], 2),
+                "remote_over_inprocess": round(wall["inprocess"] / wall["remote"], 3),
+                "same_outcomes": outcomes["inprocess"] == outcomes["remote"]})
     return out
-
