@@ -9,7 +9,8 @@ loop, so the server keeps accepting, answering health checks and reading
 frames while it computes. An error in one call is answered as an `error`
 message and the server keeps serving. `GET /healthz` answers 200 once the
 policy is loaded. Policies that read ground truth cannot be served: the
-protocol never sends it.
+protocol never sends it. Clients on the same host may send the arrays
+through shared memory (extension `shm`, offered unless `shm=False`).
 """
 from __future__ import annotations
 
