@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import ipaddress
 import math
+import mmap
 import os
 import secrets
 import socket
-import sys
-from multiprocessing import resource_tracker, shared_memory
+from multiprocessing import shared_memory
 
 import numpy as np
 
@@ -29,7 +29,11 @@ PREFIX = "sim-eval-"         # segment names: sim-eval-<pid>-<random>
 HEADER = 64                  # bytes before the first array: the nonce (16 bytes), then padding
 ALIGN = 64
 NONCE_BYTES = 16
-AVAILABLE = os.name == "posix"
+try:
+    import _posixshmem            # what multiprocessing.shared_memory uses on POSIX
+except ImportError:               # pragma: no cover - Windows
+    _posixshmem = None
+AVAILABLE = os.name == "posix" and _posixshmem is not None
 
 
 class ShmError(RuntimeError):
@@ -150,11 +154,11 @@ class ServerSegment:
         if not isinstance(nonce, bytes) or len(nonce) != NONCE_BYTES:
             raise ProtocolError(f"shm_attach.nonce: {NONCE_BYTES} bytes")
         try:
-            self._shm = _attach_untracked(name)
-        except OSError as exc:
+            self._map = _map_read_only(name)
+        except (OSError, ValueError) as exc:      # ValueError: an empty file
             raise ProtocolError(f"cannot open shared-memory segment {name} ({type(exc).__name__}); "
                                 f"the client is not on this host or /dev/shm is not shared") from None
-        if self._shm.size < size or bytes(self._shm.buf[:NONCE_BYTES]) != nonce:
+        if len(self._map) < size or self._map[:NONCE_BYTES] != nonce:
             self.close()
             raise ProtocolError(f"shared-memory segment {name} is not the client's (size or nonce differ)")
         self.name, self.size = name, size
@@ -172,20 +176,20 @@ class ServerSegment:
                                 f"segment {self.name} ({self.size} bytes)")
         if nbytes == 0:
             return np.zeros(shape, dt)
-        return np.ndarray(shape, dt, buffer=self._shm.buf, offset=offset).copy()   # the policy may keep it
+        return np.ndarray(shape, dt, buffer=self._map, offset=offset).copy()   # the policy may keep it
 
     def close(self) -> None:
         try:
-            self._shm.close()
-        except BufferError:
+            self._map.close()
+        except BufferError:      # a view is still alive somewhere; the mapping goes with it
             pass
 
 
-def _attach_untracked(name: str) -> shared_memory.SharedMemory:
-    """Map an existing segment without handing it to this process's resource tracker (which would
+def _map_read_only(name: str) -> mmap.mmap:
+    """Map an existing segment read-only, without multiprocessing's resource tracker (which would
     unlink the client's segment, or warn, when the server exits)."""
-    if sys.version_info >= (3, 13):
-        return shared_memory.SharedMemory(name=name, track=False)
-    shm = shared_memory.SharedMemory(name=name)
-    resource_tracker.unregister(shm._name, "shared_memory")
-    return shm
+    fd = _posixshmem.shm_open("/" + name, os.O_RDONLY, mode=0o600)
+    try:
+        return mmap.mmap(fd, os.fstat(fd).st_size, prot=mmap.PROT_READ)
+    finally:
+        os.close(fd)

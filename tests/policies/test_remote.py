@@ -259,7 +259,7 @@ def test_shm_falls_back_to_plain_frames(fake, monkeypatch, how):
     if how == "another_host":
         monkeypatch.setattr(shm, "is_local_host", lambda host: False)
     if how == "other_dev_shm":        # the server cannot open the segment (another host or container)
-        monkeypatch.setattr(shm, "_attach_untracked", lambda name: (_ for _ in ()).throw(FileNotFoundError(name)))
+        monkeypatch.setattr(shm, "_map_read_only", lambda name: (_ for _ in ()).throw(FileNotFoundError(name)))
     if how == "old_server":
         rp = RemotePolicy(fake("ok").url)
         assert rp.predict(obs(depth=True)).exist_prob == 0.9 and rp._seg is None
