@@ -4,10 +4,10 @@ Lock-step: each call waits for its answer (the simulator does not advance
 meanwhile), so scores never depend on latency. When the server offers the
 `shm` extension and runs on this host, the arrays go through a shared-memory
 segment per connection and only references cross the socket (`shm=false`
-turns this off; any failure to set it up falls back to plain frames). A dropped connection is
-re-opened with exponential backoff and the call re-sent (answers are
-deterministic in the observation); a call that is not answered within
-`timeout_s` fails and the connection is re-opened on the next call. Errors
+turns this off; any failure to set it up falls back to plain frames). A
+dropped connection is re-opened with exponential backoff and the call re-sent
+(answers are deterministic in the observation); a call that is not answered
+within `timeout_s` fails and the connection is re-opened on the next call. Errors
 at construction (server down, refused, another protocol) are `PolicyError`
 (one line, CLI exit 2); errors during a call are `RemotePolicyError`, with a
 `reason` class, which the harness records as a `policy_error` row.
