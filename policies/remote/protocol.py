@@ -20,6 +20,7 @@ from policies.base import Observation, Prediction, Requirements
 PROTOCOL = 1
 ALLOWED_DTYPES = {"|b1", "|u1", "<u1", "|i1", "<i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"}
 CAMERA_FIELDS = ("width", "height", "fov_deg", "mount_height_m", "pitch_deg")
+OPTIONAL_CAMERA_FIELDS = ("forward_offset_m", "roll_deg", "yaw_deg")   # a drawn mount (camera_mount) has roll and yaw
 
 
 class ProtocolError(ValueError):
@@ -99,7 +100,8 @@ def encode_observation(obs: Observation) -> dict:
     cam = obs.camera
     out: dict[str, Any] = {"instruction": obs.instruction, "sample_id": obs.sample_id,
                            "camera": {f: getattr(cam, f) for f in CAMERA_FIELDS}}
-    out["camera"]["forward_offset_m"] = cam.forward_offset_m   # optional extra; servers may ignore it
+    for extra in OPTIONAL_CAMERA_FIELDS:      # optional extras; servers may ignore them
+        out["camera"][extra] = getattr(cam, extra)
     if obs.rgb is not None:
         out["rgb"] = obs.rgb
     if obs.depth is not None:
@@ -117,8 +119,11 @@ def decode_observation(obs) -> Observation:
     cam = obs.get("camera")
     if not isinstance(cam, dict) or not all(isinstance(cam.get(f), (int, float)) for f in CAMERA_FIELDS):
         raise ProtocolError(f"obs.camera must hold numbers {', '.join(CAMERA_FIELDS)}")
+    extras = {f: cam[f] for f in OPTIONAL_CAMERA_FIELDS if f in cam}
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in extras.values()):
+        raise ProtocolError(f"obs.camera's optional {', '.join(OPTIONAL_CAMERA_FIELDS)} must be numbers")
     spec = CameraSpec(int(cam["width"]), int(cam["height"]), float(cam["fov_deg"]), float(cam["mount_height_m"]),
-                      float(cam["pitch_deg"]), float(cam.get("forward_offset_m", CameraSpec.forward_offset_m)))
+                      float(cam["pitch_deg"]), **{f: float(v) for f, v in extras.items()})
     W, H = spec.width, spec.height
     rgb, depth, road = obs.get("rgb"), obs.get("depth"), obs.get("road")
     if rgb is not None and (not isinstance(rgb, np.ndarray) or rgb.shape != (H, W, 3) or rgb.dtype != np.uint8):

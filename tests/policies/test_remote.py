@@ -366,3 +366,20 @@ def test_a_killed_client_leaves_no_segment():
         while any(name in line for line in mapped_segments()) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not any(name in line for line in mapped_segments())       # memory released with the connection
+
+
+def test_a_drawn_camera_mount_reaches_the_server_and_bad_extras_are_refused():
+    """roll/yaw (camera_mount) travel as optional camera extras; servers that
+    know them rebuild the same camera, a non-number is a protocol error."""
+    from dataclasses import replace
+
+    from policies.remote.protocol import decode_observation, encode_observation
+    o = obs()
+    o = Observation(o.instruction, o.rgb, replace(o.camera, roll_deg=3.5, yaw_deg=-2.0), sample_id=o.sample_id)
+    wire = unpack(pack({"type": "infer", "id": 1, "obs": encode_observation(o)}))["obs"]
+    assert decode_observation(wire).camera == o.camera
+    wire["camera"]["yaw_deg"] = "left"
+    with pytest.raises(ProtocolError, match="roll_deg, yaw_deg"):
+        decode_observation(wire)
+    del wire["camera"]["yaw_deg"], wire["camera"]["roll_deg"]       # an older client: the defaults
+    assert decode_observation(wire).camera.roll_deg == 0.0
