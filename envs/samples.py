@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Callable, Iterable, Iterator
 
@@ -47,14 +47,14 @@ import numpy as np
 
 from envs.errors import InputError
 from envs import fastrng
-from envs.camera import Camera
+from envs.camera import Camera, draw_camera
 from envs.families import get_family
 from envs.fast_scene import ego_start, fast_scene, scene_geometry
 from envs.instructions import attribute_differences, compose_instruction, matching_landmarks, parse_instruction
 from envs.render import Renderer
 from envs.sample_layout import _clip_to_image, _Layout, _layout_placed, _signed_area2, _View
 from envs.sample_plans import _PLANNERS
-from envs.spec import CameraSpec, EgoSpec, ScenarioSpec, TargetSpec
+from envs.spec import CameraJitter, CameraSpec, EgoSpec, ScenarioSpec, TargetSpec
 from envs.coco_masks import encode_segmentation, mask_box
 
 SPLITS = ("train", "val", "test", "test-paraphrase")
@@ -273,7 +273,7 @@ def scenario_dict(spec: ScenarioSpec) -> dict:
         lms.append(d)
     default = CameraSpec()
     cam = {k: getattr(spec.camera, k) for k in ("width", "height", "fov_deg", "mount_height_m", "pitch_deg",
-                                                 "forward_offset_m") if getattr(spec.camera, k) != getattr(default, k)}
+                                                 "roll_deg", "yaw_deg", "forward_offset_m") if getattr(spec.camera, k) != getattr(default, k)}
     out = {"id": spec.id, "family": spec.family, "seed": spec.seed, "camera": cam,
            "ego": {"speed_mps": spec.ego.speed_mps, "s_m": spec.ego.s_m},
            "landmarks": lms, "instruction": spec.instruction,
@@ -299,9 +299,12 @@ class SampleGenerator:
         self.attempts = 0      # total attempts (for diagnostics)
 
     def sample(self, split: str, index: int, seed: int = 0, family: str | None = None,
-               kind: str | None = None, copy: bool = True) -> Sample:
+               kind: str | None = None, copy: bool = True, jitter: CameraJitter | None = None) -> Sample:
         """Sample `index` of `split`. With `copy=False` the arrays live in the
-        renderer's buffers and the next sample overwrites them."""
+        renderer's buffers and the next sample overwrites them. `jitter`: the
+        same scene rendered again through a camera drawn within these ranges
+        from the sample's scenario seed (its GT from that render: a target may
+        leave the view, and the type follows)."""
         if split not in SPLIT_CODES:
             raise InputError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
         if index < 0:
@@ -311,13 +314,13 @@ class SampleGenerator:
         family = family or fastrng.weighted_key(rng, self.family_mix)
         for _ in range(MAX_ATTEMPTS):
             self.attempts += 1
-            out = self._attempt(rng, split, index, seed, family, kind, copy)
+            out = self._attempt(rng, split, index, seed, family, kind, copy, jitter)
             if out is not None:
                 return out
         raise GenerationError(f"no valid {kind} {family} sample for {split} #{index} after {MAX_ATTEMPTS} attempts "
                               f"at {self.camera.width}x{self.camera.height} (is the resolution too small?)")
 
-    def _attempt(self, rng, split, index, seed, family, kind, copy) -> Sample | None:
+    def _attempt(self, rng, split, index, seed, family, kind, copy, jitter=None) -> Sample | None:
         s_m = 0.0 if family == "curbside" else float(round(rng.uniform(-6.0, 22.0), 1))
         ego = ego_start(family, s_m)
         view = _View(self.camera, ego)
@@ -352,9 +355,14 @@ class SampleGenerator:
             base = matching_landmarks(d.without_ordinal(), lay.facts)
             if any(not _clear(views[b], W, H) for b in base):
                 return None
-        return self._finish(sid, split, index, seed, spec, lay, frame, plan, ins, target_ids, copy)
+        if jitter is not None:      # the accepted scene, seen through the drawn camera
+            spec = replace(spec, camera=draw_camera(self.camera_spec, jitter, spec.seed))
+            frame = Renderer(spec.camera).render(scene, scene.ego_start)
+        return self._finish(sid, split, index, seed, spec, lay, frame, plan, ins, target_ids, copy,
+                            strict=jitter is None)
 
-    def _finish(self, sid, split, index, seed, spec, lay, frame, plan, ins, target_ids, copy) -> Sample | None:
+    def _finish(self, sid, split, index, seed, spec, lay, frame, plan, ins, target_ids, copy,
+                strict: bool = True) -> Sample | None:
         W, H = self.camera.width, self.camera.height
         d = plan.descriptor
         tset = set(target_ids)
@@ -369,12 +377,12 @@ class SampleGenerator:
             if len(diff) == 1:
                 dis_attrs.add(diff[0])
                 dis_ids.append(f.id)
-        targets = [_target_record(r, views[r.landmark_id], W, H) for r in frame.regions]
-        if any(t["bbox"][2] < MIN_REGION_SIDE_PX or t["bbox"][3] < MIN_REGION_SIDE_PX for t in targets):
+        targets = [_target_record(r, views[r.landmark_id], W, H) for r in frame.regions if r.present]
+        if strict and any(t["bbox"][2] < MIN_REGION_SIDE_PX or t["bbox"][3] < MIN_REGION_SIDE_PX for t in targets):
             return None    # a sliver: present by the 0.1 % rule but no usable target (low resolutions)
         rec = {
             "sample_id": sid, "split": split, "index": int(index), "seed": int(seed), "family": spec.family,
-            "type": spec.type, "no_target_kind": plan.no_target_kind, "instruction": ins.text,
+            "type": frame.frame_type, "no_target_kind": plan.no_target_kind, "instruction": ins.text,
             "phrasing": ins.phrasing, "template": ins.template, "verb": ins.verb,
             "relation": plan.relation, "relation_phrase": ins.relation_phrase, "descriptor": d.to_dict(),
             "distractor": bool(dis_ids), "distractor_attributes": sorted(dis_attrs), "distractor_ids": dis_ids,
@@ -401,11 +409,13 @@ def _key(mix, family_mix):
 
 
 def generate_sample(family: str | None, split: str, index: int, seed: int = 0, camera: CameraSpec | None = None,
-                    mix: dict[str, float] | None = None, family_mix: dict[str, float] | None = None) -> Sample:
+                    mix: dict[str, float] | None = None, family_mix: dict[str, float] | None = None,
+                    jitter: CameraJitter | None = None) -> Sample:
     """Sample `index` of `split` (deterministic per split, seed, index and
-    camera). `family` None draws it from `family_mix` (curbside 70 %)."""
+    camera). `family` None draws it from `family_mix` (curbside 70 %);
+    `jitter`: rendered through a camera drawn per sample (SampleGenerator.sample)."""
     gen = _generator(camera or DEFAULT_CAMERA, *_key(mix, family_mix))
-    return gen.sample(split, index, seed, family)
+    return gen.sample(split, index, seed, family, jitter=jitter)
 
 
 # ---------------------------------------------------------------------------
@@ -435,13 +445,13 @@ def ordered_map(fn: Callable, items: Iterable, workers: int = 1, chunksize: int 
 
 
 def _sample_job(args) -> Sample:
-    split, index, seed, camera, mix, family_mix = args
-    return generate_sample(None, split, index, seed, camera, mix, family_mix)
+    split, index, seed, camera, mix, family_mix, jitter = args
+    return generate_sample(None, split, index, seed, camera, mix, family_mix, jitter)
 
 
 def generate_split(split: str, n: int, seed: int = 0, camera: CameraSpec | None = None,
                    mix: dict[str, float] | None = None, workers: int = 1, start: int = 0,
-                   family_mix: dict[str, float] | None = None) -> Iterator[Sample]:
+                   family_mix: dict[str, float] | None = None, jitter: CameraJitter | None = None) -> Iterator[Sample]:
     """Samples start .. start+n-1 of a split, in index order."""
     if split not in SPLIT_CODES:
         raise InputError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
@@ -449,5 +459,5 @@ def generate_split(split: str, n: int, seed: int = 0, camera: CameraSpec | None 
         raise InputError(f"n={n}: must be a positive integer")
     mix = check_mix(mix)
     camera = camera or DEFAULT_CAMERA
-    jobs = ((split, i, seed, camera, mix, family_mix) for i in range(start, start + n))
+    jobs = ((split, i, seed, camera, mix, family_mix, jitter) for i in range(start, start + n))
     yield from ordered_map(_sample_job, jobs, workers)

@@ -503,7 +503,7 @@ class InMemorySplit:
     order); iterating uses `workers` processes and keeps the order."""
 
     def __init__(self, split: str, n: int | None = None, seed: int = 0, resolution=None, mix=None,
-                 workers: int = 1, family_mix: dict[str, float] | None = None):
+                 workers: int = 1, family_mix: dict[str, float] | None = None, jitter=None):
         self.split = _check_split(split)
         self.n = _check_n(DEFAULT_SIZES[split] if n is None else n)
         self.seed = int(seed)
@@ -511,6 +511,7 @@ class InMemorySplit:
         self.mix = parse_mix(mix)
         self.family_mix = dict(family_mix or FAMILY_MIX)
         self.workers = int(workers)
+        self.jitter = jitter          # envs.spec.CameraJitter: each sample through a camera drawn from its seed
         self._records: dict[int, dict] = {}
         self.info = {"format": FORMAT, "format_version": FORMAT_VERSION, "split": self.split, "n": self.n,
                      "seed": self.seed, "start": 0, "width": self.camera.width, "height": self.camera.height,
@@ -522,7 +523,8 @@ class InMemorySplit:
     def sample(self, i: int) -> Sample:
         if not (0 <= i < self.n):
             raise IndexError(f"index {i} out of range for {self.n} samples")
-        s = _samples.generate_sample(None, self.split, i, self.seed, self.camera, self.mix, self.family_mix)
+        s = _samples.generate_sample(None, self.split, i, self.seed, self.camera, self.mix, self.family_mix,
+                                      self.jitter)
         self._records[i] = s.annotation
         return s
 
@@ -536,7 +538,7 @@ class InMemorySplit:
 
     def samples(self) -> Iterator[Sample]:
         for s in _samples.generate_split(self.split, self.n, self.seed, self.camera, self.mix, self.workers,
-                                         family_mix=self.family_mix):
+                                         family_mix=self.family_mix, jitter=self.jitter):
             self._records[s.index] = s.annotation
             yield s
 

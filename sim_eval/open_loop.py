@@ -21,6 +21,7 @@ from sim_eval.backends.local import InProcessBackend
 from sim_eval.dataset import InMemorySplit, load_dataset
 from sim_eval.eval_data import item_to_sample, split_row_id
 from sim_eval.eval_sample import EvalSample
+from sim_eval.errors import UserError
 from sim_eval.failures import classify_exception, failed_calls_text, format_errors, meta_error
 from sim_eval.metrics.intervals import fmt_ci
 from sim_eval.records import SampleRow
@@ -28,6 +29,7 @@ from sim_eval.rundir import RunDir
 from sim_eval.runid import open_identity, policy_identity
 from sim_eval.scoring import failed_row, score
 from sim_eval.stress.apply import Stressor, check_open_loop
+from sim_eval.stress.camera import camera_values, sample_jitter
 from sim_eval.stress.conditions import parse_stress
 from sim_eval.stress.shuffle import other_ref, with_others
 from sim_eval.summaries import summarize_rows  # noqa: F401 (sim_eval.open_loop's name, read by the report)
@@ -65,6 +67,7 @@ def evaluate_sample(policy: Policy, sample: EvalSample, stress: tuple = (), othe
     (`stress`: conditions on the frame and instruction the policy receives;
     `other`: another sample's frame, for shuffled_image)."""
     said = sample.instruction
+    mounted = bool(stress) and parse_stress(list(stress)).has("camera_mount")   # the sample's camera was drawn
     if stress:      # the policy's copy only: the GT fields are shared, untouched
         sample = Stressor(stress, sample.id, sample.camera.fov_deg).sample(sample, 0, None, other)
     obs, sx, sy = make_observation(sample, policy)
@@ -91,7 +94,10 @@ def evaluate_sample(policy: Policy, sample: EvalSample, stress: tuple = (), othe
         polys = []
         tb = traceback.format_exc(limit=3)
         fields["traceback"] = tb[-2000:]
-    return SampleRow.scored(sample, said, ms, status, error, error_class, polys, stress, fields, extra).to_json()
+    row = SampleRow.scored(sample, said, ms, status, error, error_class, polys, stress, fields, extra)
+    if mounted:
+        row.camera = camera_values(sample.camera)
+    return row.to_json()
 
 
 def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path, resume: bool = False,
@@ -104,7 +110,11 @@ def evaluate(policy: Policy, samples: Iterable[EvalSample], out_dir: str | Path,
     (`NAME[:SEVERITY]`) on what the policy receives (sim_eval.stress)."""
     source = source if source is not None else getattr(samples, "source", None)   # eval_data.SampleStream
     st = parse_stress(list(stress))
-    check_open_loop(st)
+    check_open_loop(st, (source or {}).get("data"))
+    if st.has("camera_mount") and getattr(samples, "camera_mount", None) != st.severity("camera_mount"):
+        raise UserError(f"--stress {st.label}: the samples must be rendered through the drawn cameras; allowed on "
+                        "samples from eval_samples(split=..., stress=...) under the same condition (sim-eval eval "
+                        "--split NAME --n N)")
     tasks = ((s.id, ("sample", s, other)) for s, other in with_others(samples, st.has("shuffled_image")))
     with InProcessBackend(policy) as backend:
         return evaluate_samples(backend, SampleJob(None, st.labels), tasks, out_dir, resume, source, total, quiet)
@@ -148,36 +158,42 @@ class SampleJob(Job):
     prefetch = 2
 
     def run(self, worker: Worker, ref) -> dict:
-        sample = load_sample(ref, worker.cache)
+        sample = load_sample(ref, worker.cache, self.stress)
         other = None
         if ref[0] == "sample" and len(ref) > 2:       # in-process: the other sample's frame comes along
             other = ref[2]
         elif "shuffled_image" in self.stress:
             oref = other_ref(ref, self.count)
-            other = (lambda: load_sample(oref, worker.cache).rgb) if oref is not None else None
+            other = (lambda: load_sample(oref, worker.cache, self.stress).rgb) if oref is not None else None
         row = evaluate_sample(worker.policy, sample, self.stress, other)
         row["policy"] = worker.policy.name
         row["reads_ground_truth"] = bool(worker.policy.requirements.ground_truth)
         return row
 
     def failure_row(self, key, ref, error: str, info: dict) -> dict:
-        s = load_sample(ref, {})
-        return SampleRow.failed(s, error, failed_row(s.gt_mask, s.gt_exists), self.stress, info.get("policy"),
-                                bool(info.get("reads_ground_truth"))).to_json()
+        s = load_sample(ref, {}, self.stress)
+        row = SampleRow.failed(s, error, failed_row(s.gt_mask, s.gt_exists), self.stress, info.get("policy"),
+                               bool(info.get("reads_ground_truth")))
+        if parse_stress(list(self.stress)).has("camera_mount"):
+            row.camera = camera_values(s.camera)
+        return row.to_json()
 
 
-def load_sample(ref, cache: dict) -> EvalSample:
+def load_sample(ref, cache: dict, stress=()) -> EvalSample:
     """An EvalSample from a reference: ("sample", EvalSample[, other]) as is;
-    ("split", split, n, seed, resolution, index) generated (deterministic);
+    ("split", split, n, seed, resolution, index) generated (deterministic;
+    under camera_mount in `stress`, through the sample's drawn camera);
     ("data", directory, index) read from an exported dataset."""
     kind = ref[0]
     if kind == "sample":
         return ref[1]
     if kind == "split":
         _, split, n, seed, resolution, index = ref
-        key = ("split", split, n, seed, resolution)
+        mount = parse_stress(list(stress)).severity("camera_mount")
+        key = ("split", split, n, seed, resolution, mount)
         if key not in cache:
             cache[key] = InMemorySplit(split, n=n, seed=seed, resolution=resolution)
+            cache[key].jitter = sample_jitter(stress, cache[key].camera)
         sample = item_to_sample(cache[key][index])
         sample.id = split_row_id(sample.id, seed)      # the row id (as in-process evaluation names it)
         return sample

@@ -266,6 +266,7 @@ class SampleRow(_Record):
     pred_polygons: list = ABSENT
     stress: list = ABSENT
     policy_instruction: str = ABSENT    # what the policy was told, if a stress condition changed it
+    camera: dict = ABSENT               # the sample's drawn mount and FOV (camera_mount)
     # the scoring fields (sim_eval.scoring.score)
     gt_exists: bool = ABSENT
     pred_exists: bool = ABSENT

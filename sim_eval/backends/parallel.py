@@ -158,7 +158,7 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
     from sim_eval.stress.apply import check_open_loop
     from sim_eval.stress.conditions import parse_stress
     st = parse_stress(list(stress))
-    check_open_loop(st)
+    check_open_loop(st, data)
     stress = st.labels
     from sim_eval.open_loop import SampleJob, evaluate, evaluate_samples
     from sim_eval.runid import check_seed, precheck_out
@@ -169,7 +169,7 @@ def evaluate_parallel(policy: PolicySpec | str, out_dir, data: str | None = None
     if is_in_process(backend, workers):
         from sim_eval.eval_data import eval_samples
         pol = spec.build()
-        samples, total = eval_samples(data=data, split=split, n=n, seed=seed, resolution=resolution)
+        samples, total = eval_samples(data=data, split=split, n=n, seed=seed, resolution=resolution, stress=stress)
         return evaluate(pol, samples, out_dir, resume=resume, total=total, quiet=quiet, source=source, stress=stress)
     if isinstance(backend, str):
         check_backend(backend, workers, address)

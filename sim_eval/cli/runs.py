@@ -43,7 +43,7 @@ def _cmd_eval(args) -> int:
         policy = build_policy(args)
         getattr(policy, "health_check", lambda: None)()   # e.g. an MLLM server: fail in one line, before any sample
         samples, total = eval_samples(data=args.data, split=args.split, n=args.n, seed=args.seed,
-                                      resolution=args.resolution)
+                                      resolution=args.resolution, stress=stress)
         summary = evaluate(policy, samples, args.out, resume=args.resume, total=total, quiet=args.quiet or args.json,
                            source={"data": args.data} if args.data else
                            {"split": args.split, "n": args.n, "seed": args.seed, "resolution": args.resolution},

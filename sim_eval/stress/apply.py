@@ -35,14 +35,16 @@ class Motion:
     yaw_rate: float = C.OPEN_LOOP_MOTION[1]
 
 
-def check_open_loop(stress: Stress) -> None:
-    """Temporal conditions need a frame history, camera_mount a scene to render again: a UserError in open loop."""
+def check_open_loop(stress: Stress, data: str | None = None) -> None:
+    """Temporal conditions need a frame history, camera_mount a scene to render again: a UserError in open
+    loop (camera_mount is allowed on samples generated in memory, not on an exported dataset `data`)."""
     if stress.temporal:
         raise UserError(f"--stress {stress.temporal[0]}: needs a frame history; allowed in closed loop only "
                         "(sim-eval run)")
-    if stress.has("camera_mount"):
-        raise UserError("--stress camera_mount: moves the camera, so the scene is rendered again; allowed in "
-                        "closed loop only (sim-eval run); open-loop samples are rendered at their split's camera")
+    if stress.has("camera_mount") and data is not None:
+        raise UserError(f"--stress camera_mount: --data {data} holds images rendered at one camera and a new mount "
+                        "needs the scene rendered again; allowed with --split NAME --n N (generated in memory) "
+                        "or in closed loop (sim-eval run)")
 
 
 class Stressor:

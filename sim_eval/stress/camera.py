@@ -1,6 +1,8 @@
 """The camera of one closed-loop episode: the scenario's `camera_jitter:`
 ranges, or the `camera_mount:S` stress condition's (severity scaling them
-around the scenario's camera), drawn from the episode's seed. The episode then
+around the scenario's camera), drawn from the episode's seed (open loop: the
+same ranges around the split's camera, drawn from each generated sample's
+scenario seed; `sample_jitter`). The episode then
 runs with that camera throughout: the renderer (so the GT regions, depth and
 road), the controller's back-projection and the metrics all use the true,
 jittered camera; the policy receives it in its observation, as a calibrated
@@ -50,9 +52,20 @@ def episode_camera(spec: ScenarioSpec, stress=(), row: dict | None = None) -> Sc
     return spec
 
 
+def sample_jitter(stress, base: CameraSpec) -> CameraJitter | None:
+    """The ranges open-loop samples are drawn from under `stress` (camera_mount:S around the split's camera `base`), or None."""
+    st = stress if isinstance(stress, Stress) else parse_stress(list(stress))
+    sev = st.severity("camera_mount")
+    return mount_jitter(sev, base) if sev is not None else None
+
+
 def camera_record(spec: ScenarioSpec) -> dict:
     """The drawn mount and FOV, for the episode's row (`camera`)."""
-    c = spec.camera
+    return camera_values(spec.camera)
+
+
+def camera_values(c: CameraSpec) -> dict:
+    """The mount and FOV of a camera, as rows record them (`camera`)."""
     return {"mount_height_m": c.mount_height_m, "pitch_deg": c.pitch_deg, "roll_deg": c.roll_deg,
             "yaw_deg": c.yaw_deg, "fov_deg": c.fov_deg}
 

@@ -151,7 +151,7 @@ def run_stress(policy, out_dir, conditions: list[Stress] | None = None, *, suite
                           suite=suite)
             m = closed_metrics(s, _rows(d))
         else:
-            samples, total = eval_samples(split=split, n=n, seed=seed, resolution=resolution)
+            samples, total = eval_samples(split=split, n=n, seed=seed, resolution=resolution, stress=st.labels)
             s = evaluate(policy, samples, d, resume=resume, total=total, quiet=True, stress=st.labels)
             m = open_metrics(s)
         entries.append((st, m, str(d.relative_to(out))))
@@ -186,4 +186,9 @@ def gallery_frame(specs, cfg: LoopConfig, split, seed, resolution) -> tuple:
         return (f.rgb.copy(), f.depth.copy(), f.road.copy(), spec.instruction, spec.id, decoy_frame_fn(spec)(),
                 remount)
     first, *rest = list(eval_samples(split=split, n=2, seed=seed, resolution=resolution)[0])
-    return first.rgb, first.depth, first.road, first.instruction, first.id, (rest[0] if rest else first).rgb
+
+    def remount_sample(stress):                   # camera_mount: the first sample through its drawn camera
+        s = next(eval_samples(split=split, n=1, seed=seed, resolution=resolution, stress=stress)[0])
+        return s.rgb, s.depth, s.road
+    return (first.rgb, first.depth, first.road, first.instruction, first.id, (rest[0] if rest else first).rgb,
+            remount_sample)

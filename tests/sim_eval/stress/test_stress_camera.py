@@ -1,7 +1,7 @@
 """Camera mount variation (issue 22 item 3): camera_mount:S and a scenario's
 camera_jitter drawn per episode from its seed; the episode runs with the true,
 drawn camera (GT, controller, metrics), so the oracle still reaches its goals;
-open loop refuses it; the report re-renders with the drawn camera."""
+the report re-renders with the drawn camera (open loop: test_stress_camera_open.py)."""
 from dataclasses import replace
 
 import numpy as np
@@ -10,10 +10,8 @@ import pytest
 from envs.config import from_dict
 from envs.spec import CameraJitter, CameraSpec, ScenarioSpec
 from policies.registry import make_policy
-from sim_eval.cli import main
 from sim_eval.closed_loop import LoopConfig, run_episode
 from sim_eval.errors import UserError
-from sim_eval.stress.apply import check_open_loop
 from sim_eval.stress.camera import MOUNT_STEP, episode_camera, mount_jitter, row_camera
 from sim_eval.stress.conditions import parse_stress
 
@@ -85,15 +83,9 @@ def test_scenario_camera_jitter_drives_the_episode_camera():
     assert np.isclose(row["camera"]["pitch_deg"], 2.0)
 
 
-def test_camera_mount_is_closed_loop_only_and_checks_its_severity(capsys):
-    with pytest.raises(UserError, match="camera_mount: moves the camera.*closed loop only"):
-        check_open_loop(parse_stress(["camera_mount:2"]))
+def test_camera_mount_checks_its_severity():
     with pytest.raises(UserError, match="severity must be an integer 1-5"):
         parse_stress(["camera_mount:6"])
-    rc = main(["eval", "--policy", "oracle", "--split", "val", "--n", "2", "--out", "/nonexistent/x",
-               "--stress", "camera_mount"])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and "closed loop only" in err and len(err.splitlines()) == 1, err
 
 
 def test_stress_gallery_shows_camera_mount_through_the_drawn_camera():
