@@ -81,3 +81,15 @@ def test_cli_eval_runs_camera_mount_on_a_generated_split(tmp_path, capsys):
     rows = _rows(tmp_path / "o")
     assert len(rows) == 3 and all(set(r["camera"]) == {"mount_height_m", "pitch_deg", "roll_deg", "yaw_deg",
                                                          "fov_deg"} for r in rows)
+
+
+def test_backend_rows_equal_in_process_rows(tmp_path):
+    from sim_eval.backends import evaluate_parallel
+    from sim_eval.backends.local import InProcessBackend
+    stress = ["camera_mount:4", "gaussian_noise:2"]
+    _, a = _run(tmp_path, "a", stress)
+    evaluate_parallel("oracle", tmp_path / "b", split="val", n=N, seed=0, resolution="320x180",
+                      backend=InProcessBackend(), quiet=True, stress=stress)   # samples made from (split, index) refs
+    strip = lambda rs: sorted(({k: v for k, v in r.items() if k not in ("ms", "run")} for r in rs),  # noqa: E731
+                              key=lambda r: r["id"])
+    assert strip(_rows(tmp_path / "b")) == strip(a) and all("camera" in r for r in a)
