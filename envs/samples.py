@@ -272,8 +272,8 @@ def scenario_dict(spec: ScenarioSpec) -> dict:
             d["spot"] = [int(lm.spot[0]), int(lm.spot[1])]
         lms.append(d)
     default = CameraSpec()
-    cam = {k: getattr(spec.camera, k) for k in ("width", "height", "fov_deg", "mount_height_m", "pitch_deg",
-                                                 "roll_deg", "yaw_deg", "forward_offset_m") if getattr(spec.camera, k) != getattr(default, k)}
+    keys = ("width", "height", "fov_deg", "mount_height_m", "pitch_deg", "roll_deg", "yaw_deg", "forward_offset_m")
+    cam = {k: getattr(spec.camera, k) for k in keys if getattr(spec.camera, k) != getattr(default, k)}
     out = {"id": spec.id, "family": spec.family, "seed": spec.seed, "camera": cam,
            "ego": {"speed_mps": spec.ego.speed_mps, "s_m": spec.ego.s_m},
            "landmarks": lms, "instruction": spec.instruction,
