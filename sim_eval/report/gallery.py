@@ -28,7 +28,7 @@ from envs.families import get_family, make_world
 from envs.gym_env import movers_of
 from envs.render import Renderer
 from sim_eval.draw import GREEN, RED, blend_masks, draw_polygons
-from sim_eval.stress.camera import row_camera
+from sim_eval.stress.camera import recorded_jitter, row_camera
 
 
 # --------------------------------------------------------------- pictures
@@ -216,7 +216,8 @@ class SampleSource:
                                          resolution=self.source.get("resolution"))
         return self._ds
 
-    def item(self, sample_id: str) -> dict:
+    def item(self, sample_id: str, camera: dict | None = None) -> dict:
+        """The sample (`camera`: a row's drawn camera under camera_mount, seen through it)."""
         ds = self._dataset()
         if self._index is not None:
             if sample_id not in self._index:
@@ -227,6 +228,10 @@ class SampleSource:
             i = int(base.rsplit("-", 1)[1])
         except (IndexError, ValueError):
             raise KeyError(f"sample id {sample_id!r} does not name an index of split {self.source['split']}") from None
+        if isinstance(camera, dict):
+            from sim_eval.dataset import InMemorySplit
+            ds = InMemorySplit(ds.split, n=ds.n, seed=ds.seed, resolution=self.source.get("resolution"),
+                               jitter=recorded_jitter(camera))
         item = ds[i]
         if item["id"] != base:
             raise KeyError(f"sample {sample_id}: regenerated {item['id']} instead")
@@ -234,7 +239,7 @@ class SampleSource:
 
 
 def open_loop_picture(source: SampleSource, row: dict, width: int = 480) -> Picture:
-    item = source.item(row["id"])
+    item = source.item(row["id"], row.get("camera"))
     gt = np.asarray(item["gt_mask"], bool)
     img = overlay(item["image"], gt, item.get("polygons") or [], row.get("pred_polygons") or [], width)
     iou = row.get("iou")

@@ -59,6 +59,12 @@ def sample_jitter(stress, base: CameraSpec) -> CameraJitter | None:
     return mount_jitter(sev, base) if sev is not None else None
 
 
+def recorded_jitter(camera: dict) -> CameraJitter:
+    """Ranges that draw exactly a row's recorded `camera` (lo = hi): a sample regenerated as it was seen."""
+    keys = {v: k for k, v in _BASE.items()}
+    return CameraJitter(**{keys[k]: (float(v), float(v)) for k, v in camera.items() if k in keys})
+
+
 def camera_record(spec: ScenarioSpec) -> dict:
     """The drawn mount and FOV, for the episode's row (`camera`)."""
     return camera_values(spec.camera)

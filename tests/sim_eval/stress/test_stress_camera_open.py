@@ -93,3 +93,13 @@ def test_backend_rows_equal_in_process_rows(tmp_path):
     strip = lambda rs: sorted(({k: v for k, v in r.items() if k not in ("ms", "run")} for r in rs),  # noqa: E731
                               key=lambda r: r["id"])
     assert strip(_rows(tmp_path / "b")) == strip(a) and all("camera" in r for r in a)
+
+
+def test_report_regenerates_a_sample_through_its_rows_camera():
+    from sim_eval.report.gallery import SampleSource
+    drawn = list(eval_samples(split="val", n=3, seed=0, resolution="320x180", stress=["camera_mount:5"])[0])
+    src = SampleSource({"split": "val", "n": 3, "seed": 0, "resolution": "320x180"})
+    for s in drawn:
+        item = src.item(s.id, camera_values(s.camera))
+        assert np.array_equal(item["image"], s.rgb) and np.array_equal(item["gt_mask"], s.gt_mask)
+    assert not np.array_equal(src.item(drawn[0].id)["image"], drawn[0].rgb)   # without it: the split's camera
