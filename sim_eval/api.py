@@ -4,7 +4,7 @@ name or `pkg.module:factory`); suites by name or file; runs write the same
 directory (rows, summary.json, run.json) as the CLI."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -17,6 +17,7 @@ from sim_eval import open_loop
 from sim_eval import run as closed_loop_run
 from sim_eval.closed_loop import LoopConfig
 from sim_eval.open_loop import EvalSample
+from sim_eval.stress.conditions import parse_stress
 
 
 def _policy(policy: Policy | str, checkpoint: str | None = None, options: dict | None = None) -> Policy:
@@ -58,6 +59,7 @@ class BenchmarkSamples:
     seed: int = 0
     resolution: str | None = None
     data: str | None = None
+    stress: tuple = ()      # conditions the samples are generated under (camera_mount renders them afresh)
 
     def __post_init__(self):
         if (self.split is None) == (self.data is None):
@@ -69,7 +71,8 @@ class BenchmarkSamples:
 
     def _open(self):
         from sim_eval.eval_data import eval_samples
-        return eval_samples(data=self.data, split=self.split, n=self.n, seed=self.seed, resolution=self.resolution)
+        return eval_samples(data=self.data, split=self.split, n=self.n, seed=self.seed, resolution=self.resolution,
+                            stress=self.stress)
 
     def __iter__(self) -> Iterator[EvalSample]:
         return iter(self._open()[0])
@@ -79,6 +82,12 @@ class BenchmarkSamples:
             return self._open()[1]
         from sim_eval.dataset import DEFAULT_SIZES
         return self.n if self.n is not None else DEFAULT_SIZES[self.split]
+
+    @property
+    def camera_mount(self) -> int | None:
+        """The camera_mount severity the samples are rendered under, or None (as eval_data.SampleStream)."""
+        st = parse_stress(list(self.stress))
+        return st.severity("camera_mount") if st.has("camera_mount") else None
 
     @property
     def source(self) -> dict:
@@ -95,11 +104,16 @@ def benchmark_samples(split: str | None = None, n: int | None = None, seed: int 
 
 def evaluate(policy: Policy | str, samples: BenchmarkSamples | Sequence[EvalSample], out: str | Path, *,
              checkpoint: str | None = None, options: dict | None = None, resume: bool = False,
-             quiet: bool = True) -> dict:
-    """Open loop: score `policy` on `samples` into `out`; returns the summary (as `sim-eval eval`)."""
+             quiet: bool = True, stress: Sequence[str] = ()) -> dict:
+    """Open loop: score `policy` on `samples` into `out`; returns the summary (as `sim-eval eval`).
+    `stress`: conditions as `--stress` takes them (e.g. ["fog:3", "camera_mount:5"])."""
+    labels = parse_stress(list(stress)).labels if stress else ()
     pol = _policy(policy, checkpoint, options)
+    if isinstance(samples, BenchmarkSamples):
+        samples = replace(samples, stress=labels)    # camera_mount: the samples are rendered through drawn cameras
     source = samples.source if isinstance(samples, BenchmarkSamples) else None
-    return open_loop.evaluate(pol, samples, out, resume=resume, total=len(samples), quiet=quiet, source=source)
+    return open_loop.evaluate(pol, samples, out, resume=resume, total=len(samples), quiet=quiet, source=source,
+                              stress=labels)
 
 
 def serve_policy(policy: Policy | str, host: str = "127.0.0.1", port: int = 8765, *, checkpoint: str | None = None,

@@ -103,3 +103,14 @@ def test_report_regenerates_a_sample_through_its_rows_camera():
         item = src.item(s.id, camera_values(s.camera))
         assert np.array_equal(item["image"], s.rgb) and np.array_equal(item["gt_mask"], s.gt_mask)
     assert not np.array_equal(src.item(drawn[0].id)["image"], drawn[0].rgb)   # without it: the split's camera
+
+
+def test_the_front_door_evaluate_takes_stress_and_draws_the_cameras(tmp_path):
+    import sim_eval
+    samples = sim_eval.benchmark_samples("val", n=3, resolution="320x180")
+    s = sim_eval.evaluate("oracle", samples, tmp_path / "fd", stress=["camera_mount:5"])
+    rows = _rows(tmp_path / "fd")
+    assert len(rows) == 3 and all("camera" in r for r in rows)
+    assert len({json.dumps(r["camera"], sort_keys=True) for r in rows}) == 3
+    assert s["msIoU"] == 100.0
+    assert json.loads((tmp_path / "fd" / "run.json").read_text())["identity"]["stress"] == ["camera_mount:5"]
