@@ -5,8 +5,8 @@ after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
 Per-pixel noise is cut from a per-process noise bank at an offset drawn from
 the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
 with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
-on the value) looked up in a (value, noise index) table in one pass
-(sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
+on the value) computed from the value and the bank's noise index in one
+vectorised float32 pass (sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
 frame lost, rolling latency) live in sim_eval.stress.apply: they need the
 frame history."""
 from __future__ import annotations
@@ -67,19 +67,14 @@ def _named_lut(kind: str, severity: int) -> np.ndarray:
     raise KeyError(kind)
 
 
-@lru_cache(maxsize=16)
-def _noise_table(kind: str, severity: int) -> np.ndarray:
-    """(256, Z_LEVELS) uint8: the value v with noise z(q), saturated (cached)."""
-    i = severity - 1
-    v = np.arange(256, dtype=np.float64)[:, None]
-    z = K.z_of_index()[None, :]
-    if kind == "shot":
-        out = v + np.sqrt(v * 255.0 / SHOT_PHOTONS[i]) * z        # std sqrt(x / c) on [0, 1]
-    elif kind == "low_light":
-        out = _named_lut("low_light", severity).astype(np.float64)[:, None] + LOW_LIGHT_SIGMA[i] * z
-    else:
-        raise KeyError(kind)
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+@lru_cache(maxsize=1)
+def _gamma_poly() -> np.ndarray:
+    """x^1.3 on [0, 1] as a degree-8 polynomial in u = 2x - 1 (highest power
+    first), fitted on the 256 values: within 0.11 grey levels of the curve at
+    the largest gain (sim_eval.stress.kernels.curve_noise evaluates it)."""
+    x = np.arange(256, dtype=np.float64) / 255.0
+    return np.polynomial.Polynomial.fit(2 * x - 1, x ** 1.3, 8, domain=[-1, 1], window=[-1, 1]).coef[::-1] \
+        .astype(np.float32).copy()
 
 
 class _NoiseBank:
@@ -127,10 +122,22 @@ def _crop(bank: np.ndarray, h: int, w: int, seed: int) -> np.ndarray:
     return bank[oy:oy + h, ox:ox + w]
 
 
-def _table_noise(img: np.ndarray, table: np.ndarray, seed: int) -> np.ndarray:
+def _value_noise(img: np.ndarray, seed: int, kind: str, severity: int) -> np.ndarray:
+    """Noise that depends on the pixel's value (shot noise, low light), one
+    vectorised float32 pass over the bytes, the noise index cut from the bank."""
     h, w = img.shape[:2]
+    bank = _BANK.index(h, w)
+    oy, ox = _offset(seed)
+    bank_row = bank.shape[1] * 3
+    start = oy * bank_row + ox * 3
+    src = np.ascontiguousarray(img).reshape(-1)
     out = np.empty_like(img)
-    K.table_noise(np.ascontiguousarray(img), _BANK.index(h, w), *_offset(seed), table, out)
+    i = severity - 1
+    if kind == "shot":
+        K.shot_noise(src, bank.reshape(-1), start, bank_row, w * 3, 255.0 / SHOT_PHOTONS[i], out.reshape(-1))
+    else:
+        K.curve_noise(src, bank.reshape(-1), start, bank_row, w * 3, _gamma_poly(), 255.0 * LOW_LIGHT_GAIN[i],
+                      LOW_LIGHT_SIGMA[i], out.reshape(-1))
     return out
 
 
@@ -148,7 +155,7 @@ def gaussian_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Photon noise: standard deviation sqrt(x / c) on [0, 1], brighter pixels noisier."""
     _check(img)
-    return _table_noise(img, _noise_table("shot", severity), seed)
+    return _value_noise(img, seed, "shot", severity)
 
 
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -165,11 +172,25 @@ def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     k = (2 * rs + 1, 2 * rs + 1)
     if d == 1:
         return cv2.blur(cv2.blur(img, k), k)
-    pw, ph = (-w) % d, (-h) % d
-    padded = cv2.copyMakeBorder(img, 0, ph, 0, pw, cv2.BORDER_REPLICATE) if pw or ph else img
-    small = cv2.resize(padded, ((w + pw) // d, (h + ph) // d), interpolation=cv2.INTER_AREA)
-    out = cv2.blur(cv2.blur(small, k), k)
+    out = cv2.blur(cv2.blur(_reduce(img, d), k), k)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _reduce(img: np.ndarray, d: int) -> np.ndarray:
+    """The d x d block means of the frame edge-padded to a multiple of d: the
+    whole blocks by INTER_AREA's exact path on a view, the partial last block
+    column / row from small padded strips (padding the frame would copy it)."""
+    h, w = img.shape[:2]
+    h2, w2 = h - h % d, w - w % d
+    small = np.empty((-(-h // d), -(-w // d), 3), np.uint8)
+    cv2.resize(img[:h2, :w2], (w2 // d, h2 // d), dst=small[:h2 // d, :w2 // d], interpolation=cv2.INTER_AREA)
+    if w2 < w:
+        strip = cv2.copyMakeBorder(img[:, w2:], 0, small.shape[0] * d - h, 0, d - (w - w2), cv2.BORDER_REPLICATE)
+        small[:, -1:] = cv2.resize(strip, (1, small.shape[0]), interpolation=cv2.INTER_AREA).reshape(-1, 1, 3)
+    if h2 < h:
+        strip = cv2.copyMakeBorder(img[h2:, :w2], 0, d - (h - h2), 0, 0, cv2.BORDER_REPLICATE)
+        small[-1:, :w2 // d] = cv2.resize(strip, (w2 // d, 1), interpolation=cv2.INTER_AREA).reshape(1, -1, 3)
+    return small
 
 
 def focal_px(width: int, fov_deg: float) -> float:
@@ -201,9 +222,9 @@ def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
-    """Under-exposed: gain and gamma darken the frame, then sensor noise (one table pass)."""
+    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one pass)."""
     _check(img)
-    return _table_noise(img, _noise_table("low_light", severity), seed)
+    return _value_noise(img, seed, "low_light", severity)
 
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -232,22 +253,22 @@ def color_quantization(img: np.ndarray, severity: int, seed: int = 0) -> np.ndar
 
 
 def pixelate(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    """One sample per b x b block (its centre), repeated over the block; the
+    last partial block repeats the last full one's edge. The rows of a block
+    are equal: one expanded row per block, copied down the block."""
     _check(img)
     h, w = img.shape[:2]
     b = max(2, int(round(PIXELATE_BLOCK[severity - 1] * w / 1600.0)))
     small = img[b // 2::b, b // 2::b]                  # one sample per block (a strided view: no copy)
-    return cv2.resize(small, (small.shape[1] * b, small.shape[0] * b),
-                      interpolation=cv2.INTER_NEAREST)[:h, :w] if h % b == 0 and w % b == 0 else \
-        _fill_blocks(small, b, h, w)
-
-
-def _fill_blocks(small: np.ndarray, b: int, h: int, w: int) -> np.ndarray:
-    """Each sample repeated over its b x b block, cropped to h x w."""
-    big = cv2.resize(small, (small.shape[1] * b, small.shape[0] * b), interpolation=cv2.INTER_NEAREST)
-    if big.shape[0] >= h and big.shape[1] >= w:
-        return np.ascontiguousarray(big[:h, :w])
-    return cv2.copyMakeBorder(big, 0, max(0, h - big.shape[0]), 0, max(0, w - big.shape[1]),
-                              cv2.BORDER_REPLICATE)[:h, :w]
+    rows = cv2.resize(small, (small.shape[1] * b, small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    rows = rows[:, :w] if rows.shape[1] >= w else cv2.copyMakeBorder(rows, 0, 0, 0, w - rows.shape[1],
+                                                                      cv2.BORDER_REPLICATE)
+    out = np.empty_like(img)
+    full = min(h // b, rows.shape[0])
+    out[:full * b].reshape(full, b, w, 3)[:] = rows[:full, None]
+    if full * b < h:                                   # rows past the last whole block
+        out[full * b:] = rows[full] if full < rows.shape[0] else out[full * b - 1]
+    return out
 
 
 def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, float, float, tuple]]:
