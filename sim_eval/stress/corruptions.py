@@ -287,7 +287,10 @@ def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, f
 
 @lru_cache(maxsize=8)
 def _dirt_layer(seed: int, severity: int, h: int, w: int):
-    """(box, frame weight 0-255, premultiplied dirt) of a lens in its blobs' box; cached (it is static)."""
+    """A lens's dirt in its blobs' box, cached (it is static): (y0, x0) of the
+    box, the frame weight 0-255 and the premultiplied dirt colour per byte of
+    each box row, and per box row the byte span [lo, hi) where the weight is
+    below 255 (kernels.blend_dirt blends only there)."""
     alpha = np.zeros((h, w), np.float32)
     col = np.zeros((h, w, 3), np.float32)
     k = DIRT_SCALE[severity - 1]
@@ -310,21 +313,27 @@ def _dirt_layer(seed: int, severity: int, h: int, w: int):
         return None
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     a = alpha[y0:y1, x0:x1, None]
-    keep = np.ascontiguousarray(np.round(255.0 * (1.0 - a))[..., 0].astype(np.uint8))   # frame weight, 0-255
+    keep = np.round(255.0 * (1.0 - a))[..., 0].astype(np.uint8)              # frame weight, 0-255
     dirt = np.round(col[y0:y1, x0:x1] * a).astype(np.uint8)                   # premultiplied dirt colour
-    return (y0, y1, x0, x1), keep, dirt
+    keep3 = np.ascontiguousarray(np.repeat(keep, 3, axis=1))                  # one weight per byte
+    dirty = keep3 < 255
+    any_ = dirty.any(axis=1)
+    lo = np.where(any_, dirty.argmax(axis=1), 0).astype(np.int64)
+    hi = np.where(any_, keep3.shape[1] - dirty[:, ::-1].argmax(axis=1), 0).astype(np.int64)
+    return int(y0), int(x0), keep3, np.ascontiguousarray(dirt.reshape(dirt.shape[0], -1)), lo, hi
 
 
 def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Soft dark blobs on the lens (static: seed it per episode, not per step),
-    blended inside the blobs' box only."""
+    blended only where the dirt is (each row's dirty span)."""
     _check(img)
     h, w = img.shape[:2]
-    out = img.copy()
+    src = np.ascontiguousarray(img)
+    out = src.copy()
     layer = _dirt_layer(int(seed), int(severity), h, w)
     if layer is not None:
-        (y0, y1, x0, x1), keep, dirt = layer
-        K.blend_dirt(img, int(y0), int(x0), keep, dirt, out)
+        y0, x0, keep, dirt, lo, hi = layer
+        K.blend_dirt(src.reshape(-1), out.reshape(-1), w * 3, y0, x0, keep, dirt, lo, hi)
     return out
 
 

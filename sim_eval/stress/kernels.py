@@ -1,7 +1,7 @@
 """One-pass numba kernels of the sensor corruptions that OpenCV cannot do in
 one saturating op: value-dependent noise driven by a per-pixel noise index
 (shot noise, low light), computed in float32 lanes (vectorised; no table
-gather), and the lens-dirt blend."""
+gather), and the lens-dirt blend (vectorised over each row's dirty span)."""
 from __future__ import annotations
 
 import numpy as np
@@ -63,17 +63,23 @@ def curve_noise(img, bank, start, bank_row, row, coef, gain, sigma, out):
             orow[i] = np.uint8(np.int32(o))
 
 
-@njit(cache=True, nogil=True)
-def blend_dirt(img, y0, x0, keep, dirt, out):
-    """out (a copy of img) inside the box at (y0, x0): img keep / 255 + dirt, where keep < 255."""
-    bh, bw = keep.shape
-    for y in range(bh):
-        kr = keep[y]
-        for x in range(bw):
-            k = np.int32(kr[x])
-            if k == 255:
-                continue
-            for c in range(3):
-                v = np.int32(img[y0 + y, x0 + x, c]) * k + 127
-                v = ((v + 1 + (v >> 8)) >> 8) + np.int32(dirt[y, x, c])
-                out[y0 + y, x0 + x, c] = min(v, 255)
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def blend_dirt(img, out, row, y0, x0, keep, dirt, lo, hi):
+    """out (a copy of img; both flat, `row` bytes a row) inside the dirt's box at
+    (y0, x0): img keep / 255 + dirt, per byte. keep and dirt are the box's
+    rows, one value per byte; only bytes lo[y]:hi[y] of box row y (the span
+    where keep < 255) are blended, branch-free (keep 255 gives img back)."""
+    for y in range(keep.shape[0]):
+        a = lo[y]
+        b = hi[y]
+        if b <= a:
+            continue
+        base = (y0 + y) * row + x0 * 3
+        src = img[base + a:base + b]
+        dst = out[base + a:base + b]
+        kr = keep[y, a:b]
+        dr = dirt[y, a:b]
+        for i in range(b - a):
+            v = np.int32(src[i]) * np.int32(kr[i]) + np.int32(127)
+            v = ((v + np.int32(1) + (v >> 8)) >> 8) + np.int32(dr[i])
+            dst[i] = np.uint8(min(v, np.int32(255)))
