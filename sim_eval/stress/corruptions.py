@@ -5,8 +5,9 @@ after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
 Per-pixel noise is cut from a per-process noise bank at an offset drawn from
 the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
 with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
-on the value) computed from the value and the bank's noise index in one
-vectorised float32 pass (sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
+on the value) from the value and the bank's noise index in one pass: shot
+noise computed in vectorised float32 lanes, low light looked up in a (value,
+noise index) table (sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
 frame lost, rolling latency) live in sim_eval.stress.apply: they need the
 frame history."""
 from __future__ import annotations
@@ -55,26 +56,12 @@ def _lut(fn) -> np.ndarray:
     return np.clip(np.round(fn(x)), 0, 255).astype(np.uint8)
 
 
-@lru_cache(maxsize=64)
-def _named_lut(kind: str, severity: int) -> np.ndarray:
-    """The 256-entry table of a point-wise corruption (cached)."""
+@lru_cache(maxsize=16)
+def _low_light_table(severity: int) -> np.ndarray:
+    """(256, Z_LEVELS) uint8: the darkened value v with noise z(q), saturated (cached)."""
     i = severity - 1
-    if kind == "shot_std":
-        c = SHOT_PHOTONS[i]
-        return _lut(lambda x: np.sqrt(x * 255.0 / c))
-    if kind == "low_light":
-        return _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3)
-    raise KeyError(kind)
-
-
-@lru_cache(maxsize=1)
-def _gamma_poly() -> np.ndarray:
-    """x^1.3 on [0, 1] as a degree-8 polynomial in u = 2x - 1 (highest power
-    first), fitted on the 256 values: within 0.11 grey levels of the curve at
-    the largest gain (sim_eval.stress.kernels.curve_noise evaluates it)."""
-    x = np.arange(256, dtype=np.float64) / 255.0
-    return np.polynomial.Polynomial.fit(2 * x - 1, x ** 1.3, 8, domain=[-1, 1], window=[-1, 1]).coef[::-1] \
-        .astype(np.float32).copy()
+    curve = _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3).astype(np.float64)[:, None]
+    return np.clip(np.round(curve + LOW_LIGHT_SIGMA[i] * K.z_of_index()[None, :]), 0, 255).astype(np.uint8)
 
 
 class _NoiseBank:
@@ -122,22 +109,22 @@ def _crop(bank: np.ndarray, h: int, w: int, seed: int) -> np.ndarray:
     return bank[oy:oy + h, ox:ox + w]
 
 
-def _value_noise(img: np.ndarray, seed: int, kind: str, severity: int) -> np.ndarray:
-    """Noise that depends on the pixel's value (shot noise, low light), one
-    vectorised float32 pass over the bytes, the noise index cut from the bank."""
+def _shot(img: np.ndarray, seed: int, severity: int) -> np.ndarray:
+    """Photon noise in one vectorised float32 pass over the bytes (the noise
+    index cut from the bank; sqrt in the lanes, no table gather)."""
     h, w = img.shape[:2]
     bank = _BANK.index(h, w)
     oy, ox = _offset(seed)
-    bank_row = bank.shape[1] * 3
-    start = oy * bank_row + ox * 3
-    src = np.ascontiguousarray(img).reshape(-1)
     out = np.empty_like(img)
-    i = severity - 1
-    if kind == "shot":
-        K.shot_noise(src, bank.reshape(-1), start, bank_row, w * 3, 255.0 / SHOT_PHOTONS[i], out.reshape(-1))
-    else:
-        K.curve_noise(src, bank.reshape(-1), start, bank_row, w * 3, _gamma_poly(), 255.0 * LOW_LIGHT_GAIN[i],
-                      LOW_LIGHT_SIGMA[i], out.reshape(-1))
+    K.shot_noise(np.ascontiguousarray(img).reshape(-1), bank.reshape(-1), (oy * bank.shape[1] + ox) * 3,
+                 bank.shape[1] * 3, w * 3, 255.0 / SHOT_PHOTONS[severity - 1], out.reshape(-1))
+    return out
+
+
+def _table_noise(img: np.ndarray, table: np.ndarray, seed: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    out = np.empty_like(img)
+    K.table_noise(np.ascontiguousarray(img), _BANK.index(h, w), *_offset(seed), table, out)
     return out
 
 
@@ -155,7 +142,7 @@ def gaussian_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Photon noise: standard deviation sqrt(x / c) on [0, 1], brighter pixels noisier."""
     _check(img)
-    return _value_noise(img, seed, "shot", severity)
+    return _shot(img, seed, severity)
 
 
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -222,9 +209,9 @@ def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
-    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one pass)."""
+    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one table pass)."""
     _check(img)
-    return _value_noise(img, seed, "low_light", severity)
+    return _table_noise(img, _low_light_table(severity), seed)
 
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:

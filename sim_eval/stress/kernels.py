@@ -1,7 +1,8 @@
 """One-pass numba kernels of the sensor corruptions that OpenCV cannot do in
 one saturating op: value-dependent noise driven by a per-pixel noise index
-(shot noise, low light), computed in float32 lanes (vectorised; no table
-gather), and the lens-dirt blend (vectorised over each row's dirty span)."""
+(shot noise: computed in float32 lanes, vectorised; low light: a (value,
+noise index) table lookup) and the lens-dirt blend (vectorised over each
+row's dirty span)."""
 from __future__ import annotations
 
 import numpy as np
@@ -38,29 +39,19 @@ def shot_noise(img, bank, start, bank_row, row, k, out):
             orow[i] = np.uint8(np.int32(o))
 
 
-@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
-def curve_noise(img, bank, start, bank_row, row, coef, gain, sigma, out):
-    """out = round(round(gain p(2 v / 255 - 1)) + sigma z), saturated: a tone
-    curve given as a degree-8 polynomial (coef, highest power first; no sqrt
-    or table gather, so every step is a vector op), rounded to a grey level,
-    then additive sensor noise, rounded half to even (at sigma 8 every value
-    is a half: half up would brighten); z, the layout as in shot_noise."""
-    gain = np.float32(gain)
-    sigma = np.float32(sigma)
-    c8, c7, c6, c5, c4 = (np.float32(coef[0]), np.float32(coef[1]), np.float32(coef[2]), np.float32(coef[3]),
-                          np.float32(coef[4]))
-    c3, c2, c1, c0 = np.float32(coef[5]), np.float32(coef[6]), np.float32(coef[7]), np.float32(coef[8])
-    for y in range(out.shape[0] // row):
-        ir = img[y * row:(y + 1) * row]
-        br = bank[start + y * bank_row:start + y * bank_row + row]
-        orow = out[y * row:(y + 1) * row]
-        for i in range(row):
-            u = np.float32(ir[i]) * np.float32(2.0 / 255.0) - np.float32(1.0)
-            p = (((((((c8 * u + c7) * u + c6) * u + c5) * u + c4) * u + c3) * u + c2) * u + c1) * u + c0
-            lv = np.float32(np.int32(max(gain * p, np.float32(0.0)) + np.float32(0.5)))
-            z = np.float32(br[i]) * np.float32(0.125) - np.float32(31.5 / 8)
-            o = min(max(np.rint(lv + sigma * z), np.float32(0.0)), np.float32(255.0))
-            orow[i] = np.uint8(np.int32(o))
+@njit(cache=True, nogil=True)
+def table_noise(img, bank, oy, ox, table, out):
+    """out = table[v, q]: the value v with the noise of index q at that pixel
+    (q from `bank` at offset (oy, ox)); table is (256, Z_LEVELS) uint8."""
+    h, w, _ = img.shape
+    n = w * 3
+    tf = table.reshape(-1)
+    for y in range(h):
+        ir = img[y].reshape(-1)
+        br = bank[y + oy].reshape(-1)[ox * 3: ox * 3 + n]
+        orow = out[y].reshape(-1)
+        for i in range(n):
+            orow[i] = tf[(np.int32(ir[i]) << 6) | np.int32(br[i])]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
