@@ -5,8 +5,9 @@ after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
 Per-pixel noise is cut from a per-process noise bank at an offset drawn from
 the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
 with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
-on the value) looked up in a (value, noise index) table in one pass
-(sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
+on the value) from the value and the bank's noise index in one pass: shot
+noise computed in vectorised float32 lanes, low light looked up in a (value,
+noise index) table (sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
 frame lost, rolling latency) live in sim_eval.stress.apply: they need the
 frame history."""
 from __future__ import annotations
@@ -55,31 +56,12 @@ def _lut(fn) -> np.ndarray:
     return np.clip(np.round(fn(x)), 0, 255).astype(np.uint8)
 
 
-@lru_cache(maxsize=64)
-def _named_lut(kind: str, severity: int) -> np.ndarray:
-    """The 256-entry table of a point-wise corruption (cached)."""
-    i = severity - 1
-    if kind == "shot_std":
-        c = SHOT_PHOTONS[i]
-        return _lut(lambda x: np.sqrt(x * 255.0 / c))
-    if kind == "low_light":
-        return _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3)
-    raise KeyError(kind)
-
-
 @lru_cache(maxsize=16)
-def _noise_table(kind: str, severity: int) -> np.ndarray:
-    """(256, Z_LEVELS) uint8: the value v with noise z(q), saturated (cached)."""
+def _low_light_table(severity: int) -> np.ndarray:
+    """(256, Z_LEVELS) uint8: the darkened value v with noise z(q), saturated (cached)."""
     i = severity - 1
-    v = np.arange(256, dtype=np.float64)[:, None]
-    z = K.z_of_index()[None, :]
-    if kind == "shot":
-        out = v + np.sqrt(v * 255.0 / SHOT_PHOTONS[i]) * z        # std sqrt(x / c) on [0, 1]
-    elif kind == "low_light":
-        out = _named_lut("low_light", severity).astype(np.float64)[:, None] + LOW_LIGHT_SIGMA[i] * z
-    else:
-        raise KeyError(kind)
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+    curve = _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3).astype(np.float64)[:, None]
+    return np.clip(np.round(curve + LOW_LIGHT_SIGMA[i] * K.z_of_index()[None, :]), 0, 255).astype(np.uint8)
 
 
 class _NoiseBank:
@@ -127,6 +109,18 @@ def _crop(bank: np.ndarray, h: int, w: int, seed: int) -> np.ndarray:
     return bank[oy:oy + h, ox:ox + w]
 
 
+def _shot(img: np.ndarray, seed: int, severity: int) -> np.ndarray:
+    """Photon noise in one vectorised float32 pass over the bytes (the noise
+    index cut from the bank; sqrt in the lanes, no table gather)."""
+    h, w = img.shape[:2]
+    bank = _BANK.index(h, w)
+    oy, ox = _offset(seed)
+    out = np.empty_like(img)
+    K.shot_noise(np.ascontiguousarray(img).reshape(-1), bank.reshape(-1), (oy * bank.shape[1] + ox) * 3,
+                 bank.shape[1] * 3, w * 3, 255.0 / SHOT_PHOTONS[severity - 1], out.reshape(-1))
+    return out
+
+
 def _table_noise(img: np.ndarray, table: np.ndarray, seed: int) -> np.ndarray:
     h, w = img.shape[:2]
     out = np.empty_like(img)
@@ -148,7 +142,7 @@ def gaussian_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Photon noise: standard deviation sqrt(x / c) on [0, 1], brighter pixels noisier."""
     _check(img)
-    return _table_noise(img, _noise_table("shot", severity), seed)
+    return _shot(img, seed, severity)
 
 
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -165,11 +159,25 @@ def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     k = (2 * rs + 1, 2 * rs + 1)
     if d == 1:
         return cv2.blur(cv2.blur(img, k), k)
-    pw, ph = (-w) % d, (-h) % d
-    padded = cv2.copyMakeBorder(img, 0, ph, 0, pw, cv2.BORDER_REPLICATE) if pw or ph else img
-    small = cv2.resize(padded, ((w + pw) // d, (h + ph) // d), interpolation=cv2.INTER_AREA)
-    out = cv2.blur(cv2.blur(small, k), k)
+    out = cv2.blur(cv2.blur(_reduce(img, d), k), k)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _reduce(img: np.ndarray, d: int) -> np.ndarray:
+    """The d x d block means of the frame edge-padded to a multiple of d: the
+    whole blocks by INTER_AREA's exact path on a view, the partial last block
+    column / row from small padded strips (padding the frame would copy it)."""
+    h, w = img.shape[:2]
+    h2, w2 = h - h % d, w - w % d
+    small = np.empty((-(-h // d), -(-w // d), 3), np.uint8)
+    cv2.resize(img[:h2, :w2], (w2 // d, h2 // d), dst=small[:h2 // d, :w2 // d], interpolation=cv2.INTER_AREA)
+    if w2 < w:
+        strip = cv2.copyMakeBorder(img[:, w2:], 0, small.shape[0] * d - h, 0, d - (w - w2), cv2.BORDER_REPLICATE)
+        small[:, -1:] = cv2.resize(strip, (1, small.shape[0]), interpolation=cv2.INTER_AREA).reshape(-1, 1, 3)
+    if h2 < h:
+        strip = cv2.copyMakeBorder(img[h2:, :w2], 0, d - (h - h2), 0, 0, cv2.BORDER_REPLICATE)
+        small[-1:, :w2 // d] = cv2.resize(strip, (w2 // d, 1), interpolation=cv2.INTER_AREA).reshape(1, -1, 3)
+    return small
 
 
 def focal_px(width: int, fov_deg: float) -> float:
@@ -201,9 +209,9 @@ def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
-    """Under-exposed: gain and gamma darken the frame, then sensor noise (one table pass)."""
+    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one table pass)."""
     _check(img)
-    return _table_noise(img, _noise_table("low_light", severity), seed)
+    return _table_noise(img, _low_light_table(severity), seed)
 
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
@@ -232,22 +240,22 @@ def color_quantization(img: np.ndarray, severity: int, seed: int = 0) -> np.ndar
 
 
 def pixelate(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    """One sample per b x b block (its centre), repeated over the block; the
+    last partial block repeats the last full one's edge. The rows of a block
+    are equal: one expanded row per block, copied down the block."""
     _check(img)
     h, w = img.shape[:2]
     b = max(2, int(round(PIXELATE_BLOCK[severity - 1] * w / 1600.0)))
     small = img[b // 2::b, b // 2::b]                  # one sample per block (a strided view: no copy)
-    return cv2.resize(small, (small.shape[1] * b, small.shape[0] * b),
-                      interpolation=cv2.INTER_NEAREST)[:h, :w] if h % b == 0 and w % b == 0 else \
-        _fill_blocks(small, b, h, w)
-
-
-def _fill_blocks(small: np.ndarray, b: int, h: int, w: int) -> np.ndarray:
-    """Each sample repeated over its b x b block, cropped to h x w."""
-    big = cv2.resize(small, (small.shape[1] * b, small.shape[0] * b), interpolation=cv2.INTER_NEAREST)
-    if big.shape[0] >= h and big.shape[1] >= w:
-        return np.ascontiguousarray(big[:h, :w])
-    return cv2.copyMakeBorder(big, 0, max(0, h - big.shape[0]), 0, max(0, w - big.shape[1]),
-                              cv2.BORDER_REPLICATE)[:h, :w]
+    rows = cv2.resize(small, (small.shape[1] * b, small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    rows = rows[:, :w] if rows.shape[1] >= w else cv2.copyMakeBorder(rows, 0, 0, 0, w - rows.shape[1],
+                                                                      cv2.BORDER_REPLICATE)
+    out = np.empty_like(img)
+    full = min(h // b, rows.shape[0])
+    out[:full * b].reshape(full, b, w, 3)[:] = rows[:full, None]
+    if full * b < h:                                   # rows past the last whole block
+        out[full * b:] = rows[full] if full < rows.shape[0] else out[full * b - 1]
+    return out
 
 
 def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, float, float, tuple]]:
@@ -266,7 +274,10 @@ def dirt_blobs(seed: int, n: int = DIRT_BLOBS[-1]) -> list[tuple[float, float, f
 
 @lru_cache(maxsize=8)
 def _dirt_layer(seed: int, severity: int, h: int, w: int):
-    """(box, frame weight 0-255, premultiplied dirt) of a lens in its blobs' box; cached (it is static)."""
+    """A lens's dirt in its blobs' box, cached (it is static): (y0, x0) of the
+    box, the frame weight 0-255 and the premultiplied dirt colour per byte of
+    each box row, and per box row the byte span [lo, hi) where the weight is
+    below 255 (kernels.blend_dirt blends only there)."""
     alpha = np.zeros((h, w), np.float32)
     col = np.zeros((h, w, 3), np.float32)
     k = DIRT_SCALE[severity - 1]
@@ -289,21 +300,27 @@ def _dirt_layer(seed: int, severity: int, h: int, w: int):
         return None
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     a = alpha[y0:y1, x0:x1, None]
-    keep = np.ascontiguousarray(np.round(255.0 * (1.0 - a))[..., 0].astype(np.uint8))   # frame weight, 0-255
+    keep = np.round(255.0 * (1.0 - a))[..., 0].astype(np.uint8)              # frame weight, 0-255
     dirt = np.round(col[y0:y1, x0:x1] * a).astype(np.uint8)                   # premultiplied dirt colour
-    return (y0, y1, x0, x1), keep, dirt
+    keep3 = np.ascontiguousarray(np.repeat(keep, 3, axis=1))                  # one weight per byte
+    dirty = keep3 < 255
+    any_ = dirty.any(axis=1)
+    lo = np.where(any_, dirty.argmax(axis=1), 0).astype(np.int64)
+    hi = np.where(any_, keep3.shape[1] - dirty[:, ::-1].argmax(axis=1), 0).astype(np.int64)
+    return int(y0), int(x0), keep3, np.ascontiguousarray(dirt.reshape(dirt.shape[0], -1)), lo, hi
 
 
 def lens_dirt(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
     """Soft dark blobs on the lens (static: seed it per episode, not per step),
-    blended inside the blobs' box only."""
+    blended only where the dirt is (each row's dirty span)."""
     _check(img)
     h, w = img.shape[:2]
-    out = img.copy()
+    src = np.ascontiguousarray(img)
+    out = src.copy()
     layer = _dirt_layer(int(seed), int(severity), h, w)
     if layer is not None:
-        (y0, y1, x0, x1), keep, dirt = layer
-        K.blend_dirt(img, int(y0), int(x0), keep, dirt, out)
+        y0, x0, keep, dirt, lo, hi = layer
+        K.blend_dirt(src.reshape(-1), out.reshape(-1), w * 3, y0, x0, keep, dirt, lo, hi)
     return out
 
 

@@ -1,6 +1,8 @@
 """One-pass numba kernels of the sensor corruptions that OpenCV cannot do in
-one saturating op: a per-pixel table lookup driven by a noise index (shot
-noise, low light) and the lens-dirt blend."""
+one saturating op: value-dependent noise driven by a per-pixel noise index
+(shot noise: computed in float32 lanes, vectorised; low light: a (value,
+noise index) table lookup) and the lens-dirt blend (vectorised over each
+row's dirty span)."""
 from __future__ import annotations
 
 import numpy as np
@@ -19,6 +21,24 @@ def index_of_z(z: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(z * 8.0 + Z_LEVELS / 2), 0, Z_LEVELS - 1).astype(np.uint8)
 
 
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def shot_noise(img, bank, start, bank_row, row, k, out):
+    """out = round(v + sqrt(v k) z) (half up; exact halves are rare), saturated: photon noise of std sqrt(v k)
+    at the value v, z = (q - 31.5) / 8 from the noise index q. img and out are
+    flat frames of `row` bytes a row; bank is flat, the frame's first byte at
+    `start`, its rows `bank_row` bytes apart."""
+    k = np.float32(k)
+    for y in range(out.shape[0] // row):
+        ir = img[y * row:(y + 1) * row]
+        br = bank[start + y * bank_row:start + y * bank_row + row]
+        orow = out[y * row:(y + 1) * row]
+        for i in range(row):
+            v = np.float32(ir[i])
+            z = np.float32(br[i]) * np.float32(0.125) - np.float32(31.5 / 8)
+            o = min(max(v + np.sqrt(v * k) * z + np.float32(0.5), np.float32(0.0)), np.float32(255.0))
+            orow[i] = np.uint8(np.int32(o))
+
+
 @njit(cache=True, nogil=True)
 def table_noise(img, bank, oy, ox, table, out):
     """out = table[v, q]: the value v with the noise of index q at that pixel
@@ -34,17 +54,23 @@ def table_noise(img, bank, oy, ox, table, out):
             orow[i] = tf[(np.int32(ir[i]) << 6) | np.int32(br[i])]
 
 
-@njit(cache=True, nogil=True)
-def blend_dirt(img, y0, x0, keep, dirt, out):
-    """out (a copy of img) inside the box at (y0, x0): img keep / 255 + dirt, where keep < 255."""
-    bh, bw = keep.shape
-    for y in range(bh):
-        kr = keep[y]
-        for x in range(bw):
-            k = np.int32(kr[x])
-            if k == 255:
-                continue
-            for c in range(3):
-                v = np.int32(img[y0 + y, x0 + x, c]) * k + 127
-                v = ((v + 1 + (v >> 8)) >> 8) + np.int32(dirt[y, x, c])
-                out[y0 + y, x0 + x, c] = min(v, 255)
+@njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+def blend_dirt(img, out, row, y0, x0, keep, dirt, lo, hi):
+    """out (a copy of img; both flat, `row` bytes a row) inside the dirt's box at
+    (y0, x0): img keep / 255 + dirt, per byte. keep and dirt are the box's
+    rows, one value per byte; only bytes lo[y]:hi[y] of box row y (the span
+    where keep < 255) are blended, branch-free (keep 255 gives img back)."""
+    for y in range(keep.shape[0]):
+        a = lo[y]
+        b = hi[y]
+        if b <= a:
+            continue
+        base = (y0 + y) * row + x0 * 3
+        src = img[base + a:base + b]
+        dst = out[base + a:base + b]
+        kr = keep[y, a:b]
+        dr = dirt[y, a:b]
+        for i in range(b - a):
+            v = np.int32(src[i]) * np.int32(kr[i]) + np.int32(127)
+            v = ((v + np.int32(1) + (v >> 8)) >> 8) + np.int32(dr[i])
+            dst[i] = np.uint8(min(v, np.int32(255)))
