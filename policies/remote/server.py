@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures as futures
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ class ServerConfig:
     max_wait_ms: float = 2.0      # how long the first call of a batch waits for company
     max_frame_mb: float = 64.0    # largest message (and shared-memory segment) accepted from a client
     shm: bool = True              # offer the same-host shared-memory extension (docs/remote-protocol.md)
+    threads: int | None = None    # torch CPU threads of the served model (None: torch's default, one per core)
 
     def __post_init__(self):
         if not 0 <= int(self.port) <= 65535:
@@ -50,6 +52,8 @@ class ServerConfig:
             raise PolicyError(f"--max-wait-ms {self.max_wait_ms}: must be 0-10000")
         if not 0.001 <= float(self.max_frame_mb) <= 4096.0:
             raise PolicyError(f"max_frame_mb {self.max_frame_mb}: must be 0.001-4096")
+        if self.threads is not None and not 1 <= int(self.threads) <= 1024:
+            raise PolicyError(f"--threads {self.threads}: must be 1-1024")
 
 
 class PolicyServer:
@@ -63,6 +67,7 @@ class PolicyServer:
             raise PolicyError(f"serve: policy {policy.name!r} reads ground truth, which the remote protocol "
                               f"never sends; serve a policy that looks at the frame")
         self.policy, self.cfg = policy, cfg
+        _set_torch_threads(cfg.threads)
         self.port: int | None = None
         self.calls = 0
         self.batches = 0
@@ -286,6 +291,14 @@ class PolicyServer:
 
     def __exit__(self, *exc):
         self.stop()
+
+
+def _set_torch_threads(threads: int | None) -> None:
+    """Limit the served model's torch CPU threads (a server beside its simulator
+    on one host leaves it cores). Only if the policy loaded torch."""
+    torch = sys.modules.get("torch")
+    if threads is not None and torch is not None:
+        torch.set_num_threads(int(threads))
 
 
 def _deliver(loop, fut, result, exc) -> None:

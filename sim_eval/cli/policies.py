@@ -42,7 +42,7 @@ def _cmd_check_policy(args) -> int:
 def _cmd_serve(args) -> int:
     from policies.registry import make_policy
     from policies.remote.server import PolicyServer, ServerConfig
-    cfg = ServerConfig(args.host, args.port, args.max_batch, args.max_wait_ms, args.max_frame_mb)
+    cfg = ServerConfig(args.host, args.port, args.max_batch, args.max_wait_ms, args.max_frame_mb, threads=args.threads)
     policy = make_policy(args.policy, checkpoint=args.checkpoint, **_options(args))
     getattr(policy, "health_check", lambda: None)()
     server = PolicyServer(policy, cfg)
@@ -83,6 +83,8 @@ def register(sub) -> None:
     s.add_argument("--max-wait-ms", type=float, default=2.0,
                    help="how long a call waits for others to batch with (only while several clients are connected)")
     s.add_argument("--max-frame-mb", type=float, default=64.0, help="largest message accepted")
+    s.add_argument("--threads", type=positive_int("--threads"), default=None,
+                   help="torch CPU threads of the served model (default: torch's, one per core)")
     s.set_defaults(fn=_cmd_serve)
 
 

@@ -383,3 +383,17 @@ def test_a_drawn_camera_mount_reaches_the_server_and_bad_extras_are_refused():
         decode_observation(wire)
     del wire["camera"]["yaw_deg"], wire["camera"]["roll_deg"]       # an older client: the defaults
     assert decode_observation(wire).camera.roll_deg == 0.0
+
+
+def test_serve_threads_limits_the_served_models_torch_threads():
+    """`serve --threads N` (ServerConfig.threads) sets torch's CPU threads, so a
+    server beside its simulator leaves it cores; 0 is refused in one line."""
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    try:
+        with PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0, threads=before + 1)):
+            assert torch.get_num_threads() == before + 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(PolicyError, match="--threads 0: must be 1-1024"):
+        ServerConfig(port=0, threads=0)
