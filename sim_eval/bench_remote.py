@@ -6,8 +6,8 @@ runs, so the ratio and the difference are the figures).
   what is measured) in-process and through `sim-eval serve` in a separate
   process on 127.0.0.1, at 640x360 RGB + depth and at 1600x900 RGB; median
   ms per call and the overhead (remote - in-process).
-- Closed loop: a suite with `loop_policy` in-process and served (`serve
-  --threads` one fewer than the cores, so the simulator keeps a core), episodes/min
+- Closed loop: a suite with `loop_policy` in-process and served (torch's
+  default threads in both, so the same model is compared), episodes/min
   of each and their ratio (runs in the order in-process, remote, remote,
   in-process, so a load that drifts during the benchmark hits both alike).
 
@@ -127,14 +127,11 @@ def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = N
         out[f"ms_per_call_remote_{label}"] = round(rem, 3)
         out[f"overhead_ms_{label}"] = round(rem - inproc, 3)
     specs = load_episodes(suite_path(suite), episodes)
-    # The served model leaves one core to this process's simulation and rendering, as a user
-    # serving beside the simulator on one host would (`serve --threads`); in-process torch keeps its default.
-    server_threads = max(1, (os.cpu_count() or 1) - 1)
     cfg = LoopConfig()
     wall = {"inprocess": 0.0, "remote": 0.0}
     outcomes = {}
     with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp, \
-            ServerProcess(loop_policy, checkpoint=checkpoint, threads=server_threads) as srv:
+            ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
         policies = {"inprocess": make_policy(loop_policy, checkpoint=checkpoint),
                     "remote": make_policy("remote", url=srv.url, shm=shm)}
         for kind, policy in policies.items():
@@ -146,7 +143,7 @@ def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = N
             outcomes.setdefault(kind, summary.get("outcomes"))
         policies["remote"].close()
     n = 2 * len(specs)
-    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA", "server_threads": server_threads,
+    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA",
                 "episodes_per_min_inprocess": round(60 * n / wall["inprocess"], 2),
                 "episodes_per_min_remote": round(60 * n / wall["remote"], 2),
                 "remote_over_inprocess": round(wall["inprocess"] / wall["remote"], 3),
