@@ -6,7 +6,8 @@ runs, so the ratio and the difference are the figures).
   what is measured) in-process and through `sim-eval serve` in a separate
   process on 127.0.0.1, at 640x360 RGB + depth and at 1600x900 RGB; median
   ms per call and the overhead (remote - in-process).
-- Closed loop: a suite with `loop_policy` in-process and served, episodes/min
+- Closed loop: a suite with `loop_policy` in-process and served (torch's
+  default threads in both, so the same model is compared), episodes/min
   of each and their ratio (runs in the order in-process, remote, remote,
   in-process, so a load that drifts during the benchmark hits both alike).
 
@@ -50,14 +51,17 @@ class ServerProcess:
     """`sim-eval serve` in a child process on a free port (context manager)."""
 
     def __init__(self, policy: str, options: dict | None = None, checkpoint: str | None = None,
-                 max_batch: int = 8, startup_s: float = 120.0):
+                 max_batch: int = 8, startup_s: float = 120.0, threads: int | None = None,
+                 env: dict | None = None):
         cmd = [sys.executable, "-m", "sim_eval.cli", "serve", "--policy", policy, "--port", "0",
                "--max-batch", str(max_batch)]
         if checkpoint:
             cmd += ["--checkpoint", checkpoint]
+        if threads:
+            cmd += ["--threads", str(threads)]
         for k, v in (options or {}).items():
             cmd += ["--policy-opt", f"{k}={v}"]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1])]
                                             + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
