@@ -50,6 +50,18 @@ def _one_of(name: str, value, allowed: tuple) -> str:
     return f"{name} {value!r} is not one of {', '.join(allowed)}"
 
 
+def _row_status(obj) -> str:
+    """The checks every row passes first (an object with an id and a known status); its status."""
+    if not isinstance(obj, dict):
+        raise RowError("not a JSON object")
+    if not isinstance(obj.get("id"), str) or not obj["id"]:
+        raise RowError("no id")
+    status = obj.get("status", "ok")
+    if status not in STATUSES:
+        raise RowError(_one_of("status", status, STATUSES))
+    return status
+
+
 class _Record:
     """to_json / from_json shared by the records: present fields, then `extra`."""
 
@@ -220,13 +232,7 @@ class EpisodeRow(_Record):
     @classmethod
     def from_json(cls, obj, where: str = "row") -> "EpisodeRow":
         """The row `obj` (a results.jsonl object), or RowError saying what is wrong with it."""
-        if not isinstance(obj, dict):
-            raise RowError("not a JSON object")
-        if not isinstance(obj.get("id"), str) or not obj["id"]:
-            raise RowError("no id")
-        status = obj.get("status", "ok")
-        if status not in STATUSES:
-            raise RowError(_one_of("status", obj.get("status"), STATUSES))
+        status = _row_status(obj)
         if status == "ok" and obj.get("outcome") not in OUTCOMES:
             raise RowError(_one_of("outcome", obj.get("outcome"), OUTCOMES))
         if obj.get("type") not in TYPES:
@@ -310,12 +316,7 @@ class SampleRow(_Record):
     @classmethod
     def from_json(cls, obj, where: str = "row") -> "SampleRow":
         """The row `obj` (a results.jsonl object), or RowError saying what is wrong with it."""
-        if not isinstance(obj, dict):
-            raise RowError("not a JSON object")
-        if not isinstance(obj.get("id"), str) or not obj["id"]:
-            raise RowError("no id")
-        if obj.get("status", "ok") not in STATUSES:
-            raise RowError(_one_of("status", obj.get("status"), STATUSES))
+        _row_status(obj)
         if obj.get("type") not in TYPES:
             raise RowError(_one_of("type", obj.get("type"), TYPES))
         if obj.get("outcome") not in EXISTENCE:
