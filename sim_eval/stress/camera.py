@@ -40,9 +40,9 @@ def episode_jitter(spec: ScenarioSpec, stress=()) -> CameraJitter | None:
     return mount_jitter(sev, spec.camera) if sev is not None else spec.camera_jitter
 
 
-def episode_camera(spec: ScenarioSpec, stress=(), row: dict | None = None) -> ScenarioSpec:
+def episode_camera(spec: ScenarioSpec, stress=(), row=None) -> ScenarioSpec:
     """`spec` with this episode's camera drawn (the same spec if nothing
-    varies); when drawn, `row` (if given) records it as `camera`."""
+    varies); when drawn, `row` (a dict or an EpisodeRow, if given) records it as `camera`."""
     jitter = episode_jitter(spec, stress)
     if jitter is None:
         return spec
