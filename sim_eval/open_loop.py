@@ -15,6 +15,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
+from envs.raster_area import resize_area
 from policies.base import GroundTruth, Observation, Policy
 from sim_eval.backends.base import Job, PolicySpec, Worker
 from sim_eval.backends.local import InProcessBackend
@@ -48,7 +49,7 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
     sx = sy = 1.0
     if req.resolution is not None and tuple(req.resolution) != (W, H):
         w, h = req.resolution
-        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+        rgb = resize_area(rgb, (w, h))      # cv2's INTER_AREA, byte for byte
         if depth is not None:
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if road is not None:
