@@ -212,38 +212,37 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
 @njit(cache=True, nogil=True)
 def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                   want_rgb, want_depth, want_road, want_inst):
+    """`raster.resolve` on the rows asked for, one buffer at a time: the depth
+    and road loops have no branch on the surface (the sky's inverse depth is
+    0, its road and instance entries 0), so they vectorise; same values."""
     width = ids.shape[1]
     for r in range(b0, b1):
         if rows[r] == 0:
             continue
-        for c in range(width):
-            s = ids[r, c]
-            if s == SKY:
-                if want_rgb:
+        if want_depth:
+            for c in range(width):
+                z = invz[r, c]
+                depth[r, c] = 1.0 / z if z > 0 else np.inf
+        if want_road:
+            for c in range(width):
+                road[r, c] = sroad[ids[r, c]] != 0
+        if want_rgb:
+            for c in range(width):
+                s = ids[r, c]
+                if s == SKY:
                     rgb[r, c, 0] = sky_rows[r, 0]
                     rgb[r, c, 1] = sky_rows[r, 1]
                     rgb[r, c, 2] = sky_rows[r, 2]
-                if want_depth:
-                    depth[r, c] = np.inf
-                if want_road:
-                    road[r, c] = False
-                if want_inst:
-                    inst[r, c] = 0
-            else:
-                if want_rgb:
+                else:
                     rgb[r, c, 0] = scolor[s, 0]
                     rgb[r, c, 1] = scolor[s, 1]
                     rgb[r, c, 2] = scolor[s, 2]
-                if want_depth:
-                    z = invz[r, c]
-                    depth[r, c] = 1.0 / z if z > 0 else np.inf
-                if want_road:
-                    road[r, c] = sroad[s] != 0
-                if want_inst:
-                    kk = sinst[s]
-                    inst[r, c] = kk
-                    if kk > 0:
-                        counts[kk] += 1
+        if want_inst:
+            for c in range(width):
+                kk = sinst[ids[r, c]]
+                inst[r, c] = kk
+                if kk > 0:
+                    counts[kk] += 1
 
 
 @njit(cache=True, nogil=True)
