@@ -212,10 +212,11 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
 @njit(cache=True, nogil=True)
 def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                   want_rgb, want_depth, want_road, want_inst):
-    """`raster.resolve` on the rows asked for, one buffer at a time: the depth
-    and road loops have no branch on the surface (the sky's inverse depth is
-    0, its road and instance entries 0), so they vectorise; same values."""
+    """`raster.resolve` on the rows asked for, one buffer at a time, without a
+    branch on the surface (the sky's inverse depth is 0, its road and instance
+    entries 0, its colour the row's, set in a palette copy): same values."""
     width = ids.shape[1]
+    pal = scolor.copy()              # the sky's colour varies per row: entry SKY set per row
     for r in range(b0, b1):
         if rows[r] == 0:
             continue
@@ -227,16 +228,14 @@ def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, 
             for c in range(width):
                 road[r, c] = sroad[ids[r, c]] != 0
         if want_rgb:
+            pal[SKY, 0] = sky_rows[r, 0]
+            pal[SKY, 1] = sky_rows[r, 1]
+            pal[SKY, 2] = sky_rows[r, 2]
             for c in range(width):
                 s = ids[r, c]
-                if s == SKY:
-                    rgb[r, c, 0] = sky_rows[r, 0]
-                    rgb[r, c, 1] = sky_rows[r, 1]
-                    rgb[r, c, 2] = sky_rows[r, 2]
-                else:
-                    rgb[r, c, 0] = scolor[s, 0]
-                    rgb[r, c, 1] = scolor[s, 1]
-                    rgb[r, c, 2] = scolor[s, 2]
+                rgb[r, c, 0] = pal[s, 0]
+                rgb[r, c, 1] = pal[s, 1]
+                rgb[r, c, 2] = pal[s, 2]
         if want_inst:
             for c in range(width):
                 kk = sinst[ids[r, c]]
