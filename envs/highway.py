@@ -42,6 +42,57 @@ _BASE_CONFIG = {
 }
 
 
+class NearNetwork(RoadNetwork):
+    """highway-env's RoadNetwork whose `get_closest_lane_index` (every
+    vehicle, every simulation step: its score against every lane) scores
+    only the lanes that can win: each straight lane's score (|lateral| + the
+    longitudinal overshoot + |heading difference|) is at least the Euclidean
+    distance to its segment, so lanes are scored with highway-env's own
+    `distance_with_heading`, nearest segment first, until the next segment is
+    farther than the best score; the answer, ties included (the first lane in
+    graph order), is the full scan's. Networks with other lane types scan all."""
+
+    def add_lane(self, _from: str, _to: str, lane) -> None:
+        super().add_lane(_from, _to, lane)
+        self._table = None
+
+    def _lane_table(self):
+        if getattr(self, "_table", None) is None:
+            idx, lanes = [], []
+            for _from, to_dict in self.graph.items():
+                for _to, ls in to_dict.items():
+                    for _id, lane in enumerate(ls):
+                        idx.append((_from, _to, _id))
+                        lanes.append(lane)
+            straight = all(type(lane) is StraightLane for lane in lanes)
+            start = np.array([lane.start for lane in lanes], float).reshape(-1, 2) if straight else None
+            seg = np.array([lane.end - lane.start for lane in lanes], float).reshape(-1, 2) if straight else None
+            self._table = (idx, lanes, start, seg, None if seg is None else np.einsum("ij,ij->i", seg, seg))
+        return self._table
+
+    def get_closest_lane_index(self, position, heading=None):
+        idx, lanes, start, seg, seg2 = self._lane_table()
+        if start is None or len(lanes) < 8:      # a few lanes: the plain scan is as fast
+            return super().get_closest_lane_index(position, heading)
+        p = np.asarray(position, float)
+        d = p - start
+        t = np.clip(np.einsum("ij,ij->i", d, seg) / np.where(seg2 > 0, seg2, 1.0), 0.0, 1.0)
+        gap = np.hypot(d[:, 0] - t * seg[:, 0], d[:, 1] - t * seg[:, 1])
+        if not np.isfinite(gap).all():
+            return super().get_closest_lane_index(position, heading)
+        bound = gap * (1 - 1e-9) - 1e-9          # below every score, rounding included
+        best, best_i = np.inf, -1
+        for i in np.argsort(bound, kind="stable"):
+            if bound[i] > best:
+                break
+            v = float(lanes[i].distance_with_heading(position, heading))
+            if v != v:                           # NaN: np.argmin's answer is the first NaN
+                return super().get_closest_lane_index(position, heading)
+            if v < best or (v == best and i < best_i):
+                best, best_i = v, int(i)
+        return idx[best_i]
+
+
 class NearRoad(Road):
     """highway-env's Road whose collision step checks each vehicle only
     against the static objects that can pass highway-env's own spherical
@@ -138,7 +189,7 @@ class CurbsideWorld(_SceneWorld, AbstractEnv):
         return cfg
 
     def _reset(self) -> None:
-        net = RoadNetwork()
+        net = NearNetwork()
         c, s = LineType.CONTINUOUS_LINE, LineType.STRIPED
         L0, L1 = cb.X_MIN, cb.X_MAX
         w = cb.LANE_W
@@ -191,7 +242,7 @@ class ParkingWorld(_SceneWorld, ParkingEnv):
         return False
 
     def _create_road(self, spots: int = pk.N_SPOTS) -> None:
-        net = RoadNetwork()
+        net = NearNetwork()
         lt = (LineType.CONTINUOUS, LineType.CONTINUOUS)
         for i in range(pk.N_SPOTS):
             x = pk.bay_center_x(i)
