@@ -53,7 +53,8 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
         if depth is not None:
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if road is not None:
-            road = cv2.resize(road.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+            road = cv2.resize(np.ascontiguousarray(road, np.bool_).view(np.uint8), (w, h),
+                              interpolation=cv2.INTER_NEAREST).view(np.bool_)   # 0/1 bytes, no copies
         cam = replace(cam, width=w, height=h)
         sx, sy = W / w, H / h
     gt = None
