@@ -35,13 +35,20 @@ def _episodes_per_min(out: dict, policy: str) -> float:
     return float(out["episodes_per_min"])
 
 
-def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None) -> float:
+def _harness_share(out: dict, policy: str) -> float | None:
+    """Everything but the policy, % of the episodes' time (None from trees before the phase timing)."""
+    return (out.get("policies", {}).get(policy) or {}).get("harness_share_percent")
+
+
+def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None) -> tuple[float, float | None]:
+    """(episodes/min, harness share %) of `bench loop --policy` run in `tree`."""
     cmd = [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--json", "--policy", policy, "--suite", suite]
     if episodes:
         cmd += ["--episodes", str(episodes)]
     env = {**os.environ, "PYTHONPATH": str(tree), "HF_HUB_OFFLINE": "1"}
     res = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
-    return _episodes_per_min(json.loads(res.stdout.strip().splitlines()[-1]), policy)
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return _episodes_per_min(out, policy), _harness_share(out, policy)
 
 
 def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smoke",
@@ -51,15 +58,18 @@ def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smo
         tree = Path(d) / "ref"
         _git("worktree", "add", "--detach", str(tree), ref)
         try:
-            runs = []
+            runs, shares = [], []
             for _ in range(rounds):
-                runs.append({"reference": bench_tree(tree, policy, suite, episodes),
-                             "this": bench_tree(ROOT, policy, suite, episodes)})
+                (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, policy, suite, episodes),
+                                                                bench_tree(ROOT, policy, suite, episodes))
+                runs.append({"reference": ref_epm, "this": this_epm})
+                shares.append({"reference": ref_share, "this": this_share})
         finally:
             _git("worktree", "remove", "--force", str(tree))
     last = runs[-1]
     return {"reference_commit": ref, "this_commit": _git("rev-parse", "HEAD"), "policy": policy, "suite": suite,
-            "episodes_per_min": runs, "ratio": round(last["this"] / last["reference"], 2),
+            "episodes_per_min": runs, "harness_share_percent": shares,
+            "ratio": round(last["this"] / last["reference"], 2),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
