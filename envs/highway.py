@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import numpy as np
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.envs.parking_env import ParkingEnv
@@ -160,6 +161,25 @@ class _SceneWorld:
         self.scene = scene
         self.rng = rng
         super().__init__(None, render_mode)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """highway-env's `AbstractEnv.reset` (highway-env 1.12) without its
+        observation and info, which nobody here reads (the camera is ours; a
+        parking KinematicsGoal observation and info cost ~10 ms per reset, and
+        every world is reset twice: in highway-env's constructor and by
+        `make_world`). The world is the same; returns (None, {})."""
+        gym.Env.reset(self, seed=seed, options=options)
+        if options and "config" in options:
+            self.configure(options["config"])
+        self.update_metadata()
+        self.define_spaces()        # first, to set the controlled vehicle class from the action space
+        self.time = self.steps = 0
+        self.done = False
+        self._reset()
+        if self.road is not None:
+            self.road.neighbour_vehicles_connected_lanes = self.config["neighbour_vehicles_connected_lanes"]
+        self.define_spaces()        # second, to link the observation and action to the vehicles
+        return None, {}
 
     def advance(self, action) -> None:
         """One policy step of the dynamics (highway-env's `step` without its

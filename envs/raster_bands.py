@@ -210,7 +210,7 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
 
 
 @njit(cache=True, nogil=True)
-def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
+def _resolve_rows(b0, b1, rows, read, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                   want_rgb, want_depth, want_road, want_inst):
     """`raster.resolve` on the rows asked for, one buffer at a time, without a
     branch on the surface (the sky's inverse depth is 0, its road and instance
@@ -220,11 +220,11 @@ def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, 
     for r in range(b0, b1):
         if rows[r] == 0:
             continue
-        if want_depth:
+        if want_depth and read[r] != 0:
             for c in range(width):
                 z = invz[r, c]
                 depth[r, c] = 1.0 / z if z > 0 else np.inf
-        if want_road:
+        if want_road and read[r] != 0:
             for c in range(width):
                 road[r, c] = sroad[ids[r, c]] != 0
         if want_rgb:
@@ -245,10 +245,11 @@ def _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, 
 
 
 @njit(cache=True, nogil=True)
-def render_bands(rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
+def render_bands(rows, read, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
                  ids, invz, stamp, amodal, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                  want_amodal, want_rgb, want_depth, want_road, want_inst):
-    """Every band of rows: background, faces, then resolve, while it is in cache."""
+    """Every band of rows: background, faces, then resolve, while it is in cache
+    (depth and road only on the rows of `read`, a subset of `rows`)."""
     height = ids.shape[0]
     for b0 in range(0, height, BAND):
         b1 = min(b0 + BAND, height)
@@ -261,7 +262,7 @@ def render_bands(rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, spa
             continue
         _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
               ids, invz, stamp, amodal, want_amodal)
-        _resolve_rows(b0, b1, rows, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
+        _resolve_rows(b0, b1, rows, read, ids, invz, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
                       want_rgb, want_depth, want_road, want_inst)
 
 

@@ -63,14 +63,16 @@ class LandmarkView:
 @dataclass(frozen=True)
 class Needs:
     """The buffers a caller reads from a frame. Rows of `rows` (None: all)
-    are rendered; buffers not asked for, and rows not rendered, hold stale
-    values. Region masks are always exact (their rows are always rendered)."""
+    are rendered, depth and road only on those of `read_rows` too (None: all);
+    buffers not asked for, and rows not rendered, hold stale values. Region
+    masks are always exact (their rows are always rendered)."""
 
     rgb: bool = True
     depth: bool = True
     road: bool = True
     instance: bool = True           # also the landmarks' visible pixel counts and amodal areas
     rows: np.ndarray | None = None  # (H,) nonzero: render this row
+    read_rows: np.ndarray | None = None   # (H,) nonzero: depth and road are read on this row (None: every row)
 
 
 ALL = Needs()
@@ -303,12 +305,19 @@ class Renderer:
             rows = np.asarray(needs.rows, dtype=np.uint8).copy()
             for poly in polys:                  # the region masks read the road on their rows
                 raster_bands.polygon_rows(poly, H, rows)
+        if needs.read_rows is None or (self.appearance is not None and needs.rgb):   # shading reads both
+            read = rows
+        else:                                   # depth and road on the rows read and the regions' rows only
+            read = np.asarray(needs.read_rows, dtype=np.uint8).copy()
+            for poly in polys:
+                raster_bands.polygon_rows(poly, H, read)
+            rows = rows | read
         want_inst = bool(needs.instance and needs.rows is None)
         setup = raster_bands.setup_faces(verts, fptr, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
                                          W, H, bbox)
         rgb, depth, road, instance = self._outputs()
         counts = np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64)
-        raster_bands.render_bands(rows, R, C, K.fx, K.fy, K.cx, K.cy, *setup, fsurf, fflags, fobj, self._ids, self._invz,
+        raster_bands.render_bands(rows, read, R, C, K.fx, K.fy, K.cx, K.cy, *setup, fsurf, fflags, fobj, self._ids, self._invz,
                                   self._stamp, amodal, scolor, sinst, sroad, self._sky, rgb, depth, road, instance,
                                   counts, want_inst and n_obj > 0, bool(needs.rgb), bool(needs.depth), True, want_inst)
         if self.appearance is not None and needs.rgb:    # shading reads depth and road: whole rows when rgb is read

@@ -52,23 +52,32 @@ def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None) -> tup
 
 
 def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smoke",
-            episodes: int | None = None, rounds: int = 2) -> dict:
+            episodes: int | None = None, rounds: int = 2, this: str | None = None) -> dict:
+    """`this`: a commit to measure instead of the working tree (checked out
+    too, so the tree can be edited while the benchmark runs)."""
     ref = commit or default_reference()
     with tempfile.TemporaryDirectory(prefix="sim-eval-ref-") as d:
         tree = Path(d) / "ref"
+        trees = [tree]
         _git("worktree", "add", "--detach", str(tree), ref)
         try:
+            mine = ROOT
+            if this is not None:
+                mine = Path(d) / "this"
+                _git("worktree", "add", "--detach", str(mine), this)
+                trees.append(mine)
             runs, shares = [], []
             for _ in range(rounds):
                 (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, policy, suite, episodes),
-                                                                bench_tree(ROOT, policy, suite, episodes))
+                                                                bench_tree(mine, policy, suite, episodes))
                 runs.append({"reference": ref_epm, "this": this_epm})
                 shares.append({"reference": ref_share, "this": this_share})
         finally:
-            _git("worktree", "remove", "--force", str(tree))
+            for t in trees:
+                _git("worktree", "remove", "--force", str(t))
     last = runs[-1]
-    return {"reference_commit": ref, "this_commit": _git("rev-parse", "HEAD"), "policy": policy, "suite": suite,
-            "episodes_per_min": runs, "harness_share_percent": shares,
+    return {"reference_commit": ref, "this_commit": _git("rev-parse", this or "HEAD"), "policy": policy,
+            "suite": suite, "episodes_per_min": runs, "harness_share_percent": shares,
             "ratio": round(last["this"] / last["reference"], 2),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
@@ -80,8 +89,9 @@ def main(argv=None) -> int:
     ap.add_argument("--suite", default="smoke")
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--this", default=None, help="a commit to measure instead of the working tree")
     a = ap.parse_args(argv)
-    print(json.dumps(compare(a.commit, a.policy, a.suite, a.episodes, a.rounds)))
+    print(json.dumps(compare(a.commit, a.policy, a.suite, a.episodes, a.rounds, a.this)))
     return 0
 
 

@@ -4,6 +4,10 @@ renderer renders their rows) and the controller's depth rows."""
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
+
+import cv2
+import numpy as np
 
 from envs.render import Needs, Renderer
 from envs.spec import CameraSpec
@@ -12,15 +16,42 @@ from policies.controller import GoalController
 from policies.ground_geometry import obstacle_rows
 
 
+@lru_cache(maxsize=16)
+def nearest_rows(height: int, width: int, h: int, w: int) -> np.ndarray:
+    """(height,) uint8, 1 on the rows `cv2.resize(..., (w, h), INTER_NEAREST)`
+    of a (height, width) float32 or uint8 image reads (found by resizing row
+    numbers, so it is OpenCV's own mapping)."""
+    rows = np.arange(height, dtype=np.int64)[:, None].repeat(width, 1)
+    read = np.zeros(height, np.uint8)
+    read[cv2.resize(rows.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.int64)] = 1
+    lo = cv2.resize((rows % 256).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.int64)
+    hi = cv2.resize((rows // 256).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.int64)
+    read[hi * 256 + lo] = 1
+    read.setflags(write=False)
+    return read
+
+
 def loop_needs(req: Requirements, ctrl: GoalController, height: int, width: int,
-               policy_view: bool = False) -> Needs:
+               policy_view: bool = False, whole_buffers: bool = False) -> Needs:
     """RGB only if the policy declares it; depth on every row if the policy
     declares it (or anything else that needs whole rows), else only on the
     controller's obstacle rows; never the instance buffer (nobody reads it).
+    A policy that asks for another resolution reads depth and road through
+    `INTER_NEAREST` (`open_loop.make_observation`): only on the rows that
+    samples, the controller's and the regions' (`Needs.read_rows`), unless
+    `whole_buffers` (stress conditions read the whole frame).
     With a PolicyView (`policy_view`), the policy's buffers come from it."""
     whole = bool(req.rgb or req.depth or req.road) and not policy_view
-    rows = None if whole else obstacle_rows(ctrl.camera, height, width)
-    return Needs(rgb=bool(req.rgb) and not policy_view, depth=True, road=True, instance=False, rows=rows)
+    ctrl_rows = obstacle_rows(ctrl.camera, height, width)
+    rows = None if whole else ctrl_rows
+    read = None
+    if whole and not whole_buffers and req.resolution is not None and tuple(req.resolution) != (width, height):
+        w, h = (int(v) for v in req.resolution)
+        read = (ctrl_rows != 0).astype(np.uint8)
+        if req.depth or req.road:
+            read |= nearest_rows(height, width, h, w)
+    return Needs(rgb=bool(req.rgb) and not policy_view, depth=True, road=True, instance=False, rows=rows,
+                 read_rows=read)
 
 
 class PolicyView:

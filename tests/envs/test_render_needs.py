@@ -68,3 +68,25 @@ def test_partial_render_is_exact_where_read():
             assert np.array_equal(ra.mask_amodal, rb.mask_amodal)
             assert ra.visible_px == rb.visible_px and ra.present == rb.present
             assert [p.tolist() for p in ra.visible_polygons()] == [p.tolist() for p in rb.visible_polygons()]
+
+
+def test_read_rows_are_exact_where_read():
+    """RGB on every row, depth and road only on `read_rows` (and the regions' rows)."""
+    scene = _scene()
+    cam = from_dict(CameraSpec, {"width": 400, "height": 226})
+    full, part = Renderer(cam), Renderer(cam, reuse_buffers=True)
+    read = np.zeros(cam.height, np.uint8)
+    read[::5] = 1
+    movers = [Mover(30.0, -1.75, np.pi)]
+    for ego in ((0.0, 1.75, 0.0), (22.0, 1.2, 0.08)):
+        a = full.render(scene, ego, movers)
+        part.render(scene, ego, movers)                          # all rows written once
+        part._out[1][:] = -1.0                                   # then stale where not read
+        part._out[2][:] = True
+        b = part.render(scene, ego, movers, needs=Needs(instance=False, read_rows=read))
+        assert np.array_equal(a.rgb, b.rgb)
+        assert np.array_equal(a.depth[::5], b.depth[::5]) and np.array_equal(a.road[::5], b.road[::5])
+        assert (b.depth[1::5] == -1.0).any()                     # the rest was not resolved
+        assert np.array_equal(a.gt_mask, b.gt_mask) and a.frame_type == b.frame_type
+        for ra, rb in zip(a.regions, b.regions):
+            assert np.array_equal(ra.mask_visible, rb.mask_visible) and ra.present == rb.present
