@@ -188,26 +188,21 @@ def _surfaces(colors, inst, road):
 
 
 def _flatten(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, bool]]) -> _Geometry:
-    """parts: (verts, fptr, colors, flags, obj, inst, road) per mesh instance."""
-    verts, fptrs, flags, objs, colors, insts, roads = [], [], [], [], [], [], []
-    base = 0
-    for v, fp, col, fl, ob, ins, rd in parts:
-        nf = len(fp) - 1
-        verts.append(v)
-        fptrs.append(fp[:-1] + base)
-        base += fp[-1]
-        flags.append(np.full(nf, fl, np.uint8))
-        objs.append(np.full(nf, ob, np.int32))
-        colors.append(col)
-        insts.append(np.full(nf, ins, np.int32))
-        roads.append(np.full(nf, rd, np.uint8))
+    """parts: (verts, fptr, colors, flags, obj, inst, road) per mesh instance
+    (the per-face columns repeated per part in one call each)."""
     if not parts:
         return _Geometry(np.zeros((0, 3)), np.zeros(1, np.int32), np.zeros(0, np.uint8), np.zeros(0, np.int32),
                          np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), np.zeros(0, np.uint8), 0)
-    fptr = np.concatenate(fptrs + [np.array([base])]).astype(np.int32)
-    return _Geometry(np.ascontiguousarray(np.concatenate(verts), dtype=np.float64), fptr,
-                     np.concatenate(flags), np.concatenate(objs), np.concatenate(colors).astype(np.uint8),
-                     np.concatenate(insts), np.concatenate(roads), 0)
+    nfs = np.array([len(p[1]) - 1 for p in parts], np.int64)
+    nverts = np.array([p[1][-1] for p in parts], np.int64)
+    base = np.concatenate([[0], np.cumsum(nverts)])
+    fptr = np.concatenate([np.concatenate([p[1][:-1] for p in parts]).astype(np.int64) + np.repeat(base[:-1], nfs),
+                           base[-1:]]).astype(np.int32)
+    col = list(zip(*[p[3:] for p in parts]))
+    return _Geometry(np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float64), fptr,
+                     np.repeat(np.array(col[0], np.uint8), nfs), np.repeat(np.array(col[1], np.int32), nfs),
+                     np.concatenate([p[2] for p in parts]).astype(np.uint8),
+                     np.repeat(np.array(col[2], np.int32), nfs), np.repeat(np.array(col[3], np.uint8), nfs), 0)
 
 
 def _ground_part(poly: np.ndarray, color, road: bool):
