@@ -312,9 +312,10 @@ class Renderer:
                                          W, H, bbox)
         rgb, depth, road, instance = self._outputs()
         counts = np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64)
-        raster_bands.render_bands(rows, read, R, C, K.fx, K.fy, K.cx, K.cy, *setup, fsurf, fflags, fobj, self._ids, self._invz,
-                                  self._stamp, amodal, scolor, sinst, sroad, self._sky, rgb, depth, road, instance,
-                                  counts, want_inst and n_obj > 0, bool(needs.rgb), bool(needs.depth), True, want_inst)
+        raster_bands.render_bands(rows, read, R, C, K.fx, K.fy, K.cx, K.cy, *setup, fsurf, fflags, fobj, self._ids,
+                                  self._invz, self._stamp, amodal, scolor, sinst, sroad, self._sky, rgb, depth, road,
+                                  instance, counts, want_inst and n_obj > 0, bool(needs.rgb), bool(needs.depth), True,
+                                  want_inst)
         if self.appearance is not None and needs.rgb:    # shading reads depth and road: whole rows when rgb is read
             seed = zlib.crc32(f"{x:.2f},{y:.2f},{h:.3f}".encode())      # rain streaks: per pose, so replays match
             rgb[:] = apply_appearance(rgb, depth, road, self.appearance, cam.spec.fov_deg, seed, x)

@@ -39,9 +39,11 @@ def test_same_bytes_on_a_rendered_frame():
     scene = get_family("curbside").build_scene(spec)
     rgb = Renderer(spec.camera).render(scene, scene.ego_start).rgb
     assert rgb.shape == (900, 1600, 3)
-    np.testing.assert_array_equal(resize_area(rgb, (640, 360)), cv2.resize(rgb, (640, 360), interpolation=cv2.INTER_AREA))
+    ref = cv2.resize(rgb, (640, 360), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(resize_area(rgb, (640, 360)), ref)
     view = rgb[:, 100:1100]          # not contiguous: copied first
-    np.testing.assert_array_equal(resize_area(view, (400, 360)), cv2.resize(view, (400, 360), interpolation=cv2.INTER_AREA))
+    ref = cv2.resize(view, (400, 360), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(resize_area(view, (400, 360)), ref)
 
 
 @pytest.mark.parametrize("src, dst", [((1600, 900), (800, 450)), ((1600, 900), (640, 480)), ((320, 180), (640, 360))])
