@@ -3,6 +3,7 @@ identical buffers; a partial render (`Needs`) identical where it is read."""
 import numpy as np
 
 from envs import raster
+from envs.appearance import Appearance
 from envs.camera import NEAR_M
 from envs.config import from_dict
 from envs.families import get_family
@@ -90,3 +91,15 @@ def test_read_rows_are_exact_where_read():
         assert np.array_equal(a.gt_mask, b.gt_mask) and a.frame_type == b.frame_type
         for ra, rb in zip(a.regions, b.regions):
             assert np.array_equal(ra.mask_visible, rb.mask_visible) and ra.present == rb.present
+
+
+def test_read_rows_ignored_when_the_appearance_shades_from_depth():
+    scene = _scene()
+    cam = from_dict(CameraSpec, {"width": 400, "height": 226})
+    fog = Appearance("day", fog=0.6)
+    full, part = Renderer(cam, appearance=fog), Renderer(cam, appearance=fog)
+    read = np.zeros(cam.height, np.uint8)
+    read[::5] = 1
+    a = full.render(scene, (0.0, 1.75, 0.0))
+    b = part.render(scene, (0.0, 1.75, 0.0), needs=Needs(instance=False, read_rows=read))
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth) and np.array_equal(a.road, b.road)
