@@ -18,6 +18,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+import simplejpeg
 
 from sim_eval.stress import kernels as K
 
@@ -39,6 +40,7 @@ OPEN_LOOP_MOTION = (8.0, 0.0)                            # (speed m/s, yaw rate 
 FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m/s): a point 3 m aside at 10 m
 
 _BANK_PAD = 48
+FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
 def seed_of(*parts) -> int:
@@ -147,37 +149,35 @@ def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     """An out-of-focus lens: two box passes (a tent, close to a disk of the
-    radius), run at 1/d resolution (d = radius / 2) and scaled back up: the
-    blur leaves nothing the small image cannot hold. The frame is padded
-    (edge pixels repeated) to a multiple of d, so the reduction is an exact
-    d x d average (OpenCV's fast path)."""
+    radius), run at 1/d resolution (d the largest power of two <= radius / 2,
+    at least 4 from radius 4 on: a quarter frame costs a quarter) and scaled back up: the blur leaves nothing the small image cannot hold.
+    The reduction is repeated exact 2 x 2 means (OpenCV's fast path), the
+    enlargement one bilinear warp (cheaper than resize's enlargement); both
+    keep pixel centres aligned, edges repeated."""
     _check(img)
     h, w = img.shape[:2]
     r = max(1, int(round(DEFOCUS_RADIUS[severity - 1] * w / 640.0)))
-    d = max(1, r // 2)
-    rs = max(1, int(round(r / d)))
-    k = (2 * rs + 1, 2 * rs + 1)
+    levels = 0 if r < 4 else max(2, (r // 2).bit_length() - 1)
+    d = 1 << levels
+    both = max(2, int(2.0 * r / d + 0.5))              # the two passes' radii (small pixels) add to 2 r / d
+    k1, k2 = (2 * (both // 2) + 1,) * 2, (2 * (both - both // 2) + 1,) * 2
     if d == 1:
-        return cv2.blur(cv2.blur(img, k), k)
-    out = cv2.blur(cv2.blur(_reduce(img, d), k), k)
-    return cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+        return cv2.blur(cv2.blur(img, k1), k2)
+    small = cv2.blur(cv2.blur(_halve(img, levels), k1), k2)
+    m = np.float32([[1.0 / d, 0.0, 0.5 / d - 0.5], [0.0, 1.0 / d, 0.5 / d - 0.5]])    # output pixel -> small pixel
+    return cv2.warpAffine(small, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
 
 
-def _reduce(img: np.ndarray, d: int) -> np.ndarray:
-    """The d x d block means of the frame edge-padded to a multiple of d: the
-    whole blocks by INTER_AREA's exact path on a view, the partial last block
-    column / row from small padded strips (padding the frame would copy it)."""
-    h, w = img.shape[:2]
-    h2, w2 = h - h % d, w - w % d
-    small = np.empty((-(-h // d), -(-w // d), 3), np.uint8)
-    cv2.resize(img[:h2, :w2], (w2 // d, h2 // d), dst=small[:h2 // d, :w2 // d], interpolation=cv2.INTER_AREA)
-    if w2 < w:
-        strip = cv2.copyMakeBorder(img[:, w2:], 0, small.shape[0] * d - h, 0, d - (w - w2), cv2.BORDER_REPLICATE)
-        small[:, -1:] = cv2.resize(strip, (1, small.shape[0]), interpolation=cv2.INTER_AREA).reshape(-1, 1, 3)
-    if h2 < h:
-        strip = cv2.copyMakeBorder(img[h2:, :w2], 0, d - (h - h2), 0, 0, cv2.BORDER_REPLICATE)
-        small[-1:, :w2 // d] = cv2.resize(strip, (w2 // d, 1), interpolation=cv2.INTER_AREA).reshape(1, -1, 3)
-    return small
+def _halve(img: np.ndarray, levels: int) -> np.ndarray:
+    """`levels` times the 2 x 2 block means, an odd side first padded by its
+    edge row / column: small pixel j covers full pixels [j d, (j + 1) d)."""
+    for _ in range(levels):
+        h, w = img.shape[:2]
+        if h % 2 or w % 2:
+            img = cv2.copyMakeBorder(img, 0, h % 2, 0, w % 2, cv2.BORDER_REPLICATE)
+        img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    return img
 
 
 def focal_px(width: int, fov_deg: float) -> float:
@@ -224,11 +224,13 @@ def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
+    """A JPEG round trip of the RGB frame (4:2:0 chroma, libjpeg-turbo through
+    simplejpeg: its fast integer DCT both ways, a fraction of the cost of
+    OpenCV's codec at these qualities)."""
     _check(img)
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY[severity - 1]])
-    if not ok:  # pragma: no cover - OpenCV always encodes a uint8 image
-        raise RuntimeError("JPEG encoding failed")
-    return cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    data = simplejpeg.encode_jpeg(np.ascontiguousarray(img), quality=JPEG_QUALITY[severity - 1], colorspace="RGB",
+                                  colorsubsampling="420", fastdct=True)
+    return simplejpeg.decode_jpeg(data, colorspace="RGB", fastdct=True, fastupsample=FAST_UPSAMPLE)
 
 
 def color_quantization(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:

@@ -1,8 +1,11 @@
 """The fast corruption paths against their plain numpy / OpenCV definitions, on
 a frame whose sides are no multiple of any block (the partial edge blocks)."""
+import io
+
 import cv2
 import numpy as np
 import pytest
+from PIL import Image
 
 from sim_eval.stress import corruptions as C
 from sim_eval.stress import kernels as K
@@ -47,12 +50,53 @@ def test_pixelate_repeats_the_block_sample(img, severity):
     assert np.array_equal(C.pixelate(img, severity), img[ys][:, xs])
 
 
-@pytest.mark.parametrize("d", [2, 3, 6, 11])
-def test_defocus_reduction_is_the_padded_block_mean(img, d):
+@pytest.mark.parametrize("levels", [1, 2, 3])
+def test_defocus_reduction_is_the_padded_block_mean(img, levels):
+    """Repeated 2 x 2 means equal the d x d block means of the edge-padded frame
+    (d = 2^levels), up to one grey level of rounding per halving."""
     h, w = img.shape[:2]
-    padded = cv2.copyMakeBorder(img, 0, (-h) % d, 0, (-w) % d, cv2.BORDER_REPLICATE)
-    want = cv2.resize(padded, (padded.shape[1] // d, padded.shape[0] // d), interpolation=cv2.INTER_AREA)
-    assert np.array_equal(C._reduce(img, d), want)
+    d = 2 ** levels
+    padded = cv2.copyMakeBorder(img, 0, (-h) % d, 0, (-w) % d, cv2.BORDER_REPLICATE).astype(np.float64)
+    want = padded.reshape(padded.shape[0] // d, d, padded.shape[1] // d, d, 3).mean(axis=(1, 3))
+    got = C._halve(img, levels).astype(np.float64)
+    assert got.shape == want.shape
+    inner = np.abs(got - want)[:-1, :-1]               # the last block row / column: padding at a coarser level
+    assert inner.max() <= levels and np.abs(got - want).max() <= 8
+
+
+def test_defocus_upscale_keeps_pixel_centres(img):
+    """The warp back to full size puts each small pixel's value at its block's
+    centre: a frame constant per d x d block comes back unchanged inside the blocks."""
+    d = 4
+    small = img[::7, ::7][:20, :30].copy()
+    big = np.repeat(np.repeat(small, d, axis=0), d, axis=1)
+    m = np.float32([[1.0 / d, 0.0, 0.5 / d - 0.5], [0.0, 1.0 / d, 0.5 / d - 0.5]])
+    back = cv2.warpAffine(small, m, (big.shape[1], big.shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+    assert np.array_equal(C._halve(big, 2), small)
+    centres = (slice(d // 2 - 1, None, d), slice(d // 2 - 1, None, d))
+    assert np.abs(back[centres].astype(int) - big[centres].astype(int)).max() <= 40    # a quarter pixel off centre
+    assert np.abs(back.astype(int) - big.astype(int)).mean() < np.abs(np.roll(back, d, 1).astype(int) - big).mean()
+
+
+def _pil_jpeg(img, quality):
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, "JPEG", quality=quality, subsampling=2)       # Pillow: RGB, 4:2:0
+    return np.asarray(Image.open(buf).convert("RGB"))
+
+
+@pytest.mark.parametrize("severity", [1, 3, 5])
+def test_jpeg_compresses_the_frame_as_rgb(img, severity):
+    """The round trip treats the frame as RGB (as Pillow does): an encoder fed
+    the channels as BGR puts the luma and chroma errors in the wrong channels."""
+    q = C.JPEG_QUALITY[severity - 1]
+    ref = _pil_jpeg(img, q)
+    got = C.jpeg_compression(img, severity)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, q])          # OpenCV reads the array as BGR
+    as_bgr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    assert got.shape == img.shape and got.dtype == np.uint8
+    assert C.psnr(got, ref) >= 38.0
+    assert C.psnr(got, ref) > C.psnr(as_bgr, ref) + 3.0
 
 
 @pytest.mark.parametrize("severity", [1, 5])
