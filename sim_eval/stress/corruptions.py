@@ -40,6 +40,7 @@ OPEN_LOOP_MOTION = (8.0, 0.0)                            # (speed m/s, yaw rate 
 FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m/s): a point 3 m aside at 10 m
 
 _BANK_PAD = 48
+BOX_MAX = 257           # the longest box kernels.box_rows sums in uint16 (257 x 255 < 2^16)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
@@ -199,7 +200,27 @@ def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float 
     horizontal; the forward flow is approximated by a horizontal one too)."""
     _check(img)
     n = motion_blur_length(severity, img.shape[1], fov_deg, speed_mps, yaw_rate)
-    return img.copy() if n <= 1 else cv2.blur(img, (n, 1))
+    if n <= 1:
+        return img.copy()
+    if n > BOX_MAX or n >= img.shape[1]:
+        return cv2.blur(img, (n, 1))
+    return box_blur_rows(img, n)
+
+
+def box_blur_rows(img: np.ndarray, n: int) -> np.ndarray:
+    """A horizontal box of n pixels, the row's ends reflected (kernels.box_rows:
+    what `cv2.blur(img, (n, 1))` computes, within one grey level, at a
+    fraction of its cost, for 2 <= n <= BOX_MAX)."""
+    h, w = img.shape[:2]
+    a = np.empty(3 * (w + n - 1), np.uint16)
+    out = np.empty_like(img)
+    K.box_rows(_rows(img), out.reshape(h, -1), n, round(2 ** 24 / n), a, np.empty_like(a), np.empty(3 * w, np.uint16))
+    return out
+
+
+def _rows(img: np.ndarray) -> np.ndarray:
+    """The frame as (h, 3 w) bytes (a view when it is contiguous)."""
+    return np.ascontiguousarray(img).reshape(img.shape[0], -1)
 
 
 def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:

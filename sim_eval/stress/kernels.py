@@ -54,6 +54,80 @@ def table_noise(img, bank, oy, ox, table, out):
             orow[i] = tf[(np.int32(ir[i]) << 6) | np.int32(br[i])]
 
 
+@njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _add_shifted(src, dst, shift, count):
+    """dst[:count] = src[:count] + src[shift:shift + count] (slices, not offset
+    indices: numba's negative-index wrap on `i + shift` stops vectorisation)."""
+    lo = src[:count]
+    hi = src[shift:shift + count]
+    out = dst[:count]
+    for i in range(count):
+        out[i] = lo[i] + hi[i]
+
+
+@njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _accumulate(acc, src, start, count, first):
+    part = src[start:start + count]
+    if first:
+        for i in range(count):
+            acc[i] = part[i]
+    else:
+        for i in range(count):
+            acc[i] += part[i]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def box_rows(img, out, n, mul, a, b, acc):
+    """out = the mean of the n pixels [x - n // 2, x + (n - 1) // 2] of each row
+    (OpenCV's box anchor; the row's ends reflected as BORDER_REFLECT_101),
+    rounded by fixed point, (sum * mul + 2^23) >> 24 with mul = 2^24 / n.
+    Sums of 2^k pixels are built by doubling and the n-sum from the binary
+    digits of n: O(log n) vectorised passes over a row in cache, in uint16
+    (n <= 257). img and out are (h, 3 w) uint8; a and b hold a padded row
+    (3 (w + n - 1) uint16), acc a row (3 w uint16)."""
+    m = img.shape[1]
+    w = m // 3
+    left = n // 2
+    total = 3 * (w + n - 1)
+    mul32 = np.uint32(mul)
+    half = np.uint32(1 << 23)
+    for y in range(img.shape[0]):
+        row = img[y]
+        body = a[3 * left:3 * left + m]
+        for i in range(m):
+            body[i] = row[i]
+        for j in range(left):                              # x = j - left < 0 reflects to left - j
+            x = min(left - j, w - 1)
+            for c in range(3):
+                a[3 * j + c] = row[3 * x + c]
+        for j in range(left + w, w + n - 1):               # x = j - left >= w reflects to 2 (w - 1) - x
+            x = max(2 * (w - 1) - (j - left), 0)
+            for c in range(3):
+                a[3 * j + c] = row[3 * x + c]
+        p, off, rest, flip, first = 1, 0, n, False, True
+        cur = a
+        while True:                                        # cur[i] = the sum of p pixels from byte i
+            cur = b if flip else a
+            if rest & 1:
+                if rest == 1:
+                    break
+                _accumulate(acc, cur, 3 * off, m, first)
+                first = False
+                off += p
+            rest >>= 1
+            _add_shifted(cur, a if flip else b, 3 * p, total - 3 * (2 * p - 1))
+            flip = not flip
+            p *= 2
+        last = cur[3 * off:3 * off + m]
+        orow = out[y]
+        if first:
+            for i in range(m):
+                orow[i] = np.uint8((np.uint32(last[i]) * mul32 + half) >> np.uint32(24))
+        else:
+            for i in range(m):
+                orow[i] = np.uint8((np.uint32(acc[i] + last[i]) * mul32 + half) >> np.uint32(24))
+
+
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
 def blend_dirt(img, out, row, y0, x0, keep, dirt, lo, hi):
     """out (a copy of img; both flat, `row` bytes a row) inside the dirt's box at

@@ -99,6 +99,21 @@ def test_jpeg_compresses_the_frame_as_rgb(img, severity):
     assert C.psnr(got, ref) > C.psnr(as_bgr, ref) + 3.0
 
 
+@pytest.mark.parametrize("n", [2, 3, 8, 37, 118, 257])
+def test_box_rows_is_the_reflected_box_mean(img, n):
+    """The horizontal box of n pixels (motion blur) equals the rounded mean of
+    the window [x - n // 2, x + (n - 1) // 2], row ends reflected (BORDER_REFLECT_101)."""
+    img = np.ascontiguousarray(np.concatenate([img, img[:, ::-1]], axis=1)[:, :300])   # a row longer than n
+    w = img.shape[1]
+    left = n // 2
+    idx = np.arange(w)[:, None] + np.arange(-left, n - left)[None, :]
+    idx = np.abs(idx)
+    idx = np.where(idx >= w, 2 * (w - 1) - idx, idx)
+    want = np.floor(img[:, idx, :].astype(np.int64).sum(axis=2) / n + 0.5)
+    assert np.array_equal(C.box_blur_rows(img, n), want)
+    assert np.abs(C.box_blur_rows(img, n).astype(int) - cv2.blur(img, (n, 1))).max() <= 1
+
+
 @pytest.mark.parametrize("severity", [1, 5])
 def test_lens_dirt_is_the_blend(img, severity):
     h, w = img.shape[:2]
