@@ -1,8 +1,11 @@
-"""One-pass numba kernels of the sensor corruptions that OpenCV cannot do in
-one saturating op: value-dependent noise driven by a per-pixel noise index
-(shot noise: computed in float32 lanes, vectorised; low light: a (value,
-noise index) table lookup) and the lens-dirt blend (vectorised over each
-row's dirty span)."""
+"""Numba kernels of the sensor corruptions that OpenCV cannot do in one
+saturating op, or does slowly: value-dependent noise driven by a per-pixel
+noise index (shot noise: computed in float32 lanes, vectorised; low light: a
+(value, noise index) table lookup), the horizontal box of motion blur (sums
+by doubling over a row in cache) and the lens-dirt blend (vectorised over
+each row's dirty span). Loops index slices with the loop variable: an
+offset index (`a[i + k]`) gets numba's negative-index wrap, which keeps
+LLVM from vectorising the loop."""
 from __future__ import annotations
 
 import numpy as np
