@@ -1,8 +1,11 @@
-"""One-pass numba kernels of the sensor corruptions that OpenCV cannot do in
-one saturating op: value-dependent noise driven by a per-pixel noise index
-(shot noise: computed in float32 lanes, vectorised; low light: a (value,
-noise index) table lookup) and the lens-dirt blend (vectorised over each
-row's dirty span)."""
+"""Numba kernels of the sensor corruptions that OpenCV cannot do in one
+saturating op, or does slowly: value-dependent noise driven by a per-pixel
+noise index (shot noise: computed in float32 lanes, vectorised; low light: a
+(value, noise index) table lookup), the horizontal box of motion blur (sums
+by doubling over a row in cache) and the lens-dirt blend (vectorised over
+each row's dirty span). Loops index slices with the loop variable: an
+offset index (`a[i + k]`) gets numba's negative-index wrap, which keeps
+LLVM from vectorising the loop."""
 from __future__ import annotations
 
 import numpy as np
@@ -52,6 +55,80 @@ def table_noise(img, bank, oy, ox, table, out):
         orow = out[y].reshape(-1)
         for i in range(n):
             orow[i] = tf[(np.int32(ir[i]) << 6) | np.int32(br[i])]
+
+
+@njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _add_shifted(src, dst, shift, count):
+    """dst[:count] = src[:count] + src[shift:shift + count] (slices, not offset
+    indices: numba's negative-index wrap on `i + shift` stops vectorisation)."""
+    lo = src[:count]
+    hi = src[shift:shift + count]
+    out = dst[:count]
+    for i in range(count):
+        out[i] = lo[i] + hi[i]
+
+
+@njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _accumulate(acc, src, start, count, first):
+    part = src[start:start + count]
+    if first:
+        for i in range(count):
+            acc[i] = part[i]
+    else:
+        for i in range(count):
+            acc[i] += part[i]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def box_rows(img, out, n, mul, a, b, acc):
+    """out = the mean of the n pixels [x - n // 2, x + (n - 1) // 2] of each row
+    (OpenCV's box anchor; the row's ends reflected as BORDER_REFLECT_101),
+    rounded by fixed point, (sum * mul + 2^23) >> 24 with mul = 2^24 / n.
+    Sums of 2^k pixels are built by doubling and the n-sum from the binary
+    digits of n: O(log n) vectorised passes over a row in cache, in uint16
+    (n <= 257). img and out are (h, 3 w) uint8; a and b hold a padded row
+    (3 (w + n - 1) uint16), acc a row (3 w uint16)."""
+    m = img.shape[1]
+    w = m // 3
+    left = n // 2
+    total = 3 * (w + n - 1)
+    mul32 = np.uint32(mul)
+    half = np.uint32(1 << 23)
+    for y in range(img.shape[0]):
+        row = img[y]
+        body = a[3 * left:3 * left + m]
+        for i in range(m):
+            body[i] = row[i]
+        for j in range(left):                              # x = j - left < 0 reflects to left - j
+            x = min(left - j, w - 1)
+            for c in range(3):
+                a[3 * j + c] = row[3 * x + c]
+        for j in range(left + w, w + n - 1):               # x = j - left >= w reflects to 2 (w - 1) - x
+            x = max(2 * (w - 1) - (j - left), 0)
+            for c in range(3):
+                a[3 * j + c] = row[3 * x + c]
+        p, off, rest, flip, first = 1, 0, n, False, True
+        cur = a
+        while True:                                        # cur[i] = the sum of p pixels from byte i
+            cur = b if flip else a
+            if rest & 1:
+                if rest == 1:
+                    break
+                _accumulate(acc, cur, 3 * off, m, first)
+                first = False
+                off += p
+            rest >>= 1
+            _add_shifted(cur, a if flip else b, 3 * p, total - 3 * (2 * p - 1))
+            flip = not flip
+            p *= 2
+        last = cur[3 * off:3 * off + m]
+        orow = out[y]
+        if first:
+            for i in range(m):
+                orow[i] = np.uint8((np.uint32(last[i]) * mul32 + half) >> np.uint32(24))
+        else:
+            for i in range(m):
+                orow[i] = np.uint8((np.uint32(acc[i] + last[i]) * mul32 + half) >> np.uint32(24))
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
