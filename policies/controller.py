@@ -69,6 +69,7 @@ class ControllerConfig:
     turn_radius_m: float = 7.5          # into a bay across the road
     bay_straight_m: float = 2.8         # straight into the bay after the arc
     across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
+    bay_max_length_m: float = 3.5       # ... and so is one deeper than long, if at most this long along the road
     bay_speed_mps: float = 2.2
     bay_aim_back_m: float = 0.4         # aim this far short (along the road) of the bay centre
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
@@ -194,6 +195,7 @@ class ControllerState:
     obstacle_frames: list = field(default_factory=list)   # per recent frame with a detection: (N, 2) points
     swing_radius: float = math.inf       # tightest radius of the planned swing before a bay
     swinging: bool = False               # ... which has begun (re-plans on the way are not judged)
+    swing_from: tuple[float, float] | None = None   # road (u, v) where that swing left the lane
 
 
 class GoalController:
@@ -338,7 +340,7 @@ class GoalController:
             return
         goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
         if goal is not st.goal:
-            st.swinging = False
+            st.swinging, st.swing_from = False, None
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
@@ -411,17 +413,21 @@ class GoalController:
             # (a far, partly seen bay looks shallower), and less if that would touch something there
             want = float(np.clip(mouth_v - side * R, lane_v - cfg.max_prep_offset_m, lane_v + cfg.max_prep_offset_m))
 
+            # a swing under way is re-planned from where it left the lane, not from the car
+            # (an S begun afresh from the car on each frame would grow ever tighter)
+            su, sv = (ux, v0) if st.swing_from is None else (st.swing_from[0] - 0.5, st.swing_from[1])
+
             def candidates():
                 for k in range(int(cfg.max_path_shift_m / 0.3) + 1):
                     v_start = want + side * 0.3 * k
                     if k and (v_start - (vg - side * R)) * side > 0:
                         return                    # the arc would overshoot the bay
-                    u1, v1 = s_curve(ux, v0, u_arc - ARC_LEAD_IN_M, v_start, cfg.s_curve_radius_m)
+                    u1, v1 = s_curve(su, sv, u_arc - ARC_LEAD_IN_M, v_start, cfg.s_curve_radius_m)
                     keep = u1 < u_arc - (ARC_LEAD_IN_M + 0.05)     # the S up to the straight's start
                     u = np.concatenate([u1[keep], [u_arc - ARC_LEAD_IN_M], u_arc + R * np.sin(th), [ug, ug]])
                     v = np.concatenate([v1[keep], [v_start], v_start + side * R * (1 - np.cos(th)),
                                         [vg, vg + side * BAY_RUN_OUT_M]])
-                    yield u, v, ug, vg, s_radius(u_arc - ARC_LEAD_IN_M - u1[1], v_start - v0)
+                    yield u, v, ug, vg, s_radius(u_arc - ARC_LEAD_IN_M - u1[1], v_start - sv)
         first = None
         for u, v, gu, gv, radius in candidates():
             xy, stop = self._polyline(u, v, gu, gv, c, s)
@@ -529,10 +535,13 @@ class GoalController:
         return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:
-        """A bay across the road (deeper than any lane is wide) rather than a
-        region along it; decided on extents, which occlusion can only shrink."""
-        return bool(self.state.bays and goal.extent[1] >= self.cfg.across_min_depth_m
-                    and goal.extent[1] > goal.extent[0])
+        """A bay across the road rather than a region along it: deeper than long, and
+        deeper than any lane is wide or too short along the road to hold the car (a bay
+        whose deep end is hidden); decided on extents, which occlusion can only shrink."""
+        cfg = self.cfg
+        along, across = goal.extent
+        return bool(self.state.bays and across > along
+                    and (across >= cfg.across_min_depth_m or along <= cfg.bay_max_length_m))
 
     def merge_start(self) -> float | None:
         """Along-road coordinate where the path leaves the lane (None without a path)."""
@@ -573,6 +582,8 @@ class GoalController:
                 commit = min(commit, start)
             elif start is not None and u_ego >= start - COMMIT_LEAD_M:
                 st.swinging = True       # the swing has begun on a path the car can follow
+                if st.swing_from is None:
+                    st.swing_from = (start, math.cos(st.road_heading) * st.lane_y)
             return commit
         commit = self.merge_start()
         if commit is None:   # the path stays in the lane: committing is braking for the stop

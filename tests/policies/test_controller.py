@@ -11,8 +11,9 @@ from tests.envs.helpers import scene_of
 CAM = CameraSpec(width=640, height=360)
 
 
-def _drive(scene, goal_poly_world, steps=160, observe_every=2):
-    """Feed the controller the exact image polygon of a fixed world region."""
+def _drive(scene, goal_poly_world, steps=160, observe_every=2, seen_from_x=-np.inf, trace=None):
+    """Feed the controller the exact image polygon of a fixed world region (from
+    `seen_from_x` on; `trace` collects the car's poses)."""
     world = get_family(scene.family).world_class()(scene, np.random.default_rng(0))
     world.reset(seed=0)
     ctrl = GoalController(CAM)
@@ -21,9 +22,11 @@ def _drive(scene, goal_poly_world, steps=160, observe_every=2):
     for k in range(steps):
         v = world.vehicle
         ego = (float(v.position[0]), float(v.position[1]), float(v.heading))
+        if trace is not None:
+            trace.append(ego)
         if k % observe_every == 0:
             polys = []
-            if goal_poly_world is not None:
+            if goal_poly_world is not None and ego[0] >= seen_from_x:
                 pose = cam.pose(*ego)
                 uv, z = cam.project_ground(pose, goal_poly_world)
                 if np.isfinite(uv).all() and (uv[:, 1] < CAM.height).any():
@@ -58,6 +61,40 @@ def test_controller_parks_in_a_bay():
     pos, speed, crashed, ctrl = _drive(scene, bay)
     assert not crashed and ctrl.arrived
     assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
+
+
+def test_a_bay_whose_deep_end_is_hidden_is_entered_head_in():
+    """Only the first 3 m of a 5.6 m bay are seen (a parked car hides the rest): shallower than
+    across_min_depth_m, but deeper than long and too short along the road to hold the car, so it is
+    a bay: the car turns into it instead of stopping beside it in the aisle (where the parked cars
+    either side would push its stop out of the bay)."""
+    scene = scene_of("parking", ego={"speed_mps": 4.0})
+    seen = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 7.0], [31.1, 7.0]])
+    pos, speed, crashed, ctrl = _drive(scene, seen)
+    assert ctrl.cfg.across_min_depth_m > 3.0 and ctrl.is_across(ctrl.state.goal)
+    assert not crashed and ctrl.arrived
+    assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
+    heading = ctrl.state.path[-1] - ctrl.state.path[-2]
+    assert abs(heading[1]) > abs(heading[0])                  # the path ends pointing into the bay
+
+
+def test_a_late_swing_before_a_bay_is_replanned_from_where_it_left_the_lane():
+    """A bay seen late: the swing across the aisle starts at once. Re-planned on the way from
+    where it left the lane, the S stays the one begun; re-planned afresh from the car (still within
+    0.6 m of its lane, so taken as in it) it would start again ahead of the car, ever tighter, and
+    the car would overshoot into the row behind the aisle."""
+    bay = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 9.6], [31.1, 9.6]])
+    ctrl = GoalController(CAM)
+    ctrl.reset(lane_y=0.0, bays=True)
+    for k in range(2):
+        _sight(ctrl, (10.0 + k, 0.0, 0.0), bay, 0.97)          # sure, 20 m before the bay
+    start, radius = ctrl.merge_start(), ctrl.state.swing_radius
+    assert start < 12.5 and ctrl.cfg.min_swing_radius_m < radius < ctrl.cfg.s_curve_radius_m   # a late, short S
+    ctrl.act((start + 0.5, 0.0, 0.0), 3.0)                     # the swing begins
+    assert ctrl.state.swinging and not ctrl.state.latched
+    _sight(ctrl, (start + 2.5, -0.45, -0.3), bay, 0.97)       # on the way, 0.45 m across
+    assert ctrl.merge_start() == pytest.approx(start, abs=0.6)
+    assert ctrl.state.swing_radius == pytest.approx(radius, rel=0.2)
 
 
 def test_controller_declines_without_a_goal():
