@@ -41,6 +41,7 @@ FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m
 
 _BANK_PAD = 48
 BOX_MAX = 257           # the longest box kernels.box_rows sums in uint16 (257 x 255 < 2^16)
+BOX_PASSES_MAX = 6      # more row passes than this: cv2.blur's running sum is as cheap (measured per n)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
@@ -202,9 +203,14 @@ def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float 
     n = motion_blur_length(severity, img.shape[1], fov_deg, speed_mps, yaw_rate)
     if n <= 1:
         return img.copy()
-    if n > BOX_MAX or n >= img.shape[1]:
+    if n > BOX_MAX or n >= img.shape[1] or box_passes(n) > BOX_PASSES_MAX:
         return cv2.blur(img, (n, 1))
     return box_blur_rows(img, n)
+
+
+def box_passes(n: int) -> int:
+    """Row passes kernels.box_rows makes for a box of n: doublings plus partial sums."""
+    return n.bit_length() - 1 + bin(n).count("1") - 1
 
 
 def box_blur_rows(img: np.ndarray, n: int) -> np.ndarray:
