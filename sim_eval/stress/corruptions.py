@@ -41,7 +41,7 @@ FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m
 
 _BANK_PAD = 48
 BOX_MAX = 257           # the longest box kernels.box_rows sums in uint16 (257 x 255 < 2^16)
-BOX_PASSES_MAX = 6      # more row passes than this: cv2.blur's running sum is as cheap (measured per n)
+BOX_PASSES_MAX = 8      # beyond: cv2.blur (its running sum is as cheap from ~6 passes on; 8 keeps n <= 31 here)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
