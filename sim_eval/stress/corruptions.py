@@ -41,7 +41,7 @@ FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m
 
 _BANK_PAD = 48
 BOX_MAX = 257           # the longest box kernels.box_rows sums in uint16 (257 x 255 < 2^16)
-BOX_PASSES_MAX = 8      # beyond: cv2.blur (its running sum is as cheap from ~6 passes on; 8 keeps n <= 31 here)
+BOX_PASSES_MAX = 8      # more passes: cv2.blur (as cheap from ~6 on; 8 covers open loop's n = 31 at 640 px)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
@@ -152,8 +152,9 @@ def shot_noise(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
 def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     """An out-of-focus lens: two box passes (a tent, close to a disk of the
     radius), run at 1/d resolution (d the largest power of two <= radius / 2,
-    at least 4 from radius 4 on: a quarter frame costs a quarter) and scaled back up: the blur leaves nothing the small image cannot hold.
-    The reduction is repeated exact 2 x 2 means (OpenCV's fast path), the
+    at least 4 from radius 4 on) and scaled back up: the blur leaves nothing
+    the small image cannot hold. The passes' radii add to 2 r / d, so every
+    severity blurs more than the one below. The reduction is repeated exact 2 x 2 means (OpenCV's fast path), the
     enlargement one bilinear warp (cheaper than resize's enlargement); both
     keep pixel centres aligned, edges repeated."""
     _check(img)
@@ -215,8 +216,8 @@ def box_passes(n: int) -> int:
 
 def box_blur_rows(img: np.ndarray, n: int) -> np.ndarray:
     """A horizontal box of n pixels, the row's ends reflected (kernels.box_rows:
-    what `cv2.blur(img, (n, 1))` computes, within one grey level, at a
-    fraction of its cost, for 2 <= n <= BOX_MAX)."""
+    the exact rounded mean; `cv2.blur(img, (n, 1))` is within one grey level
+    of it and costs 1.1-1.4x as much up to ~6 passes, for 2 <= n <= BOX_MAX)."""
     h, w = img.shape[:2]
     a = np.empty(3 * (w + n - 1), np.uint16)
     out = np.empty_like(img)
@@ -251,9 +252,9 @@ def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def jpeg_compression(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
-    """A JPEG round trip of the RGB frame (4:2:0 chroma, libjpeg-turbo through
-    simplejpeg: its fast integer DCT both ways, a fraction of the cost of
-    OpenCV's codec at these qualities)."""
+    """A JPEG round trip of the frame as RGB (4:2:0 chroma, libjpeg-turbo
+    through simplejpeg, its fast integer DCT both ways; OpenCV's codec would
+    read the array as BGR)."""
     _check(img)
     data = simplejpeg.encode_jpeg(np.ascontiguousarray(img), quality=JPEG_QUALITY[severity - 1], colorspace="RGB",
                                   colorsubsampling="420", fastdct=True)
