@@ -166,7 +166,13 @@ def defocus_blur(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
     k1, k2 = (2 * (both // 2) + 1,) * 2, (2 * (both - both // 2) + 1,) * 2
     if d == 1:
         return cv2.blur(cv2.blur(img, k1), k2)
-    small = cv2.blur(cv2.blur(_halve(img, levels), k1), k2)
+    return _enlarge(cv2.blur(cv2.blur(_halve(img, levels), k1), k2), d, w, h)
+
+
+def _enlarge(small: np.ndarray, d: int, w: int, h: int) -> np.ndarray:
+    """The w x h frame whose pixel centres sample `small` bilinearly, small
+    pixel j standing for full pixels [j d, (j + 1) d) (the inverse of `_halve`),
+    edges repeated: one warp, cheaper than `resize`'s enlargement."""
     m = np.float32([[1.0 / d, 0.0, 0.5 / d - 0.5], [0.0, 1.0 / d, 0.5 / d - 0.5]])    # output pixel -> small pixel
     return cv2.warpAffine(small, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)

@@ -108,7 +108,6 @@ def box_rows(img, out, n, mul, a, b, acc):
             for c in range(3):
                 a[3 * j + c] = row[3 * x + c]
         p, off, rest, flip, first = 1, 0, n, False, True
-        cur = a
         while True:                                        # cur[i] = the sum of p pixels from byte i
             cur = b if flip else a
             if rest & 1:

@@ -70,9 +70,7 @@ def test_defocus_upscale_keeps_pixel_centres(img):
     d = 4
     small = img[::7, ::7][:20, :30].copy()
     big = np.repeat(np.repeat(small, d, axis=0), d, axis=1)
-    m = np.float32([[1.0 / d, 0.0, 0.5 / d - 0.5], [0.0, 1.0 / d, 0.5 / d - 0.5]])
-    back = cv2.warpAffine(small, m, (big.shape[1], big.shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_REPLICATE)
+    back = C._enlarge(small, d, big.shape[1], big.shape[0])
     assert np.array_equal(C._halve(big, 2), small)
     centres = (slice(d // 2 - 1, None, d), slice(d // 2 - 1, None, d))
     assert np.abs(back[centres].astype(int) - big[centres].astype(int)).max() <= 40    # a quarter pixel off centre
