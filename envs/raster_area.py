@@ -15,10 +15,13 @@ import cv2
 import numpy as np
 from numba import njit
 
+from envs import kernel_threads
+
 
 @njit(cache=True, nogil=True)
-def _area_2_5(src, dst):
-    """`cv2.resize(src, dst.shape, INTER_AREA)` for 3-channel uint8 and an exact 2.5 factor."""
+def _area_2_5(src, dst, first=0, step=1):
+    """`cv2.resize(src, dst.shape, INTER_AREA)` for 3-channel uint8 and an exact
+    2.5 factor, on every `step`-th pair of output rows from pair `first`."""
     H, W, C = src.shape
     DH, DW = dst.shape[0], dst.shape[1]
     A = np.float32(0.4)
@@ -31,7 +34,7 @@ def _area_2_5(src, dst):
     D = dst.reshape(DH, dn)
     f = np.empty(n, np.float32)
     h = np.empty((5, dn), np.float32)
-    for m in range(DH // 2):
+    for m in range(first, DH // 2, step):
         for r in range(5):           # source rows 5m..5m+4: row 5m+2 serves both output rows (same sums)
             row = S[5 * m + r]
             for i in range(n):
@@ -60,6 +63,7 @@ def resize_area(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if (img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and w > 0 and h > 0
             and 2 * img.shape[1] == 5 * w and 2 * img.shape[0] == 5 * h and w % 2 == 0 and h % 2 == 0):
         out = np.empty((h, w, 3), np.uint8)
-        _area_2_5(np.ascontiguousarray(img), out)
+        src = np.ascontiguousarray(img)
+        kernel_threads.split(lambda t, n: _area_2_5(src, out, t, n))
         return out
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)

@@ -247,11 +247,13 @@ def _resolve_rows(b0, b1, rows, read, ids, invz, scolor, sinst, sroad, sky_rows,
 @njit(cache=True, nogil=True)
 def render_bands(rows, read, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
                  ids, invz, stamp, amodal, scolor, sinst, sroad, sky_rows, rgb, depth, road, inst, counts,
-                 want_amodal, want_rgb, want_depth, want_road, want_inst):
-    """Every band of rows: background, faces, then resolve, while it is in cache
-    (depth and road only on the rows of `read`, a subset of `rows`)."""
+                 want_amodal, want_rgb, want_depth, want_road, want_inst, first=0, step=1):
+    """Every `step`-th band of rows from band `first`: background, faces, then
+    resolve, while it is in cache (depth and road only on the rows of `read`, a
+    subset of `rows`). Bands write disjoint rows; `amodal` and `counts` are
+    added to, so threads that split the bands each pass their own."""
     height = ids.shape[0]
-    for b0 in range(0, height, BAND):
+    for b0 in range(first * BAND, height, step * BAND):
         b1 = min(b0 + BAND, height)
         any_row = False
         for r in range(b0, b1):

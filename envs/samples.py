@@ -46,7 +46,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from envs.errors import InputError
-from envs import fastrng
+from envs import fastrng, kernel_threads
 from envs.camera import Camera, draw_camera
 from envs.families import get_family
 from envs.fast_scene import ego_start, fast_scene, scene_geometry
@@ -426,7 +426,9 @@ def _init_worker() -> None:
     """Forked workers must not touch OpenCV: if the parent ran a parallel OpenCV
     call, its thread pool's locks are copied half-held and any cv2 call in the
     child (even cv2.setNumThreads) deadlocks. Generation and the PNG writer
-    (sim_eval.png) use numpy, numba and ISA-L only."""
+    (sim_eval.png) use numpy, numba and ISA-L only. Each worker renders in one
+    thread: the workers are the parallelism."""
+    kernel_threads.set_threads(1)
 
 
 def _pool_context():

@@ -8,8 +8,10 @@ runs, so the ratio and the difference are the figures).
   ms per call and the overhead (remote - in-process).
 - Closed loop: a suite with `loop_policy` in-process and served (torch's
   default threads in both, so the same model is compared), episodes/min
-  of each and their ratio (runs in the order in-process, remote, remote,
-  in-process, so a load that drifts during the benchmark hits both alike).
+  of each and their ratio. Each episode runs in-process, remote, remote,
+  in-process (the next one the other way round), so a load that drifts during
+  the benchmark hits both alike; the median of the episodes' ratios is given
+  beside the pooled one.
 
 Calls are interleaved too. `shm=False` measures the plain protocol-1 frames
 (the client does not use the shared-memory extension).
@@ -19,7 +21,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,6 +30,9 @@ from envs.spec import CameraSpec
 from policies.base import Observation, Policy, Prediction, Requirements
 from policies.baselines import lane_region
 from policies.registry import PolicyError, make_policy
+from sim_eval.closed_loop import LoopConfig, run_episode
+from sim_eval.run import load_episodes
+from sim_eval.suites import suite_path
 
 CONFIGS = (("640x360_rgb_depth", 640, 360, True), ("1600x900_rgb", 1600, 900, False))
 
@@ -107,11 +111,32 @@ def _median_ms(policies: list[Policy], obs: Observation, calls: int) -> list[flo
     return [float(np.median(t_p)) for t_p in ts]
 
 
+def _interleaved_walls(specs, policies: dict[str, Policy], cfg) -> tuple[dict, list[float], bool]:
+    """Each episode twice per policy, in the order in-process, remote, remote,
+    in-process (the next episode remote first): a load that drifts within the
+    benchmark hits both alike at the scale of one episode, not of a whole suite.
+    Returns the wall seconds per policy, each episode's in-process/remote wall
+    ratio, and whether every run of an episode ended the same way."""
+    wall = dict.fromkeys(policies, 0.0)
+    ratios, same = [], True
+    first, second = "inprocess", "remote"
+    for i, spec in enumerate(specs):
+        order = (first, second, second, first) if i % 2 == 0 else (second, first, first, second)
+        ep_wall, outcomes = dict.fromkeys(policies, 0.0), set()
+        for kind in order:
+            t = time.perf_counter()
+            row = run_episode(spec, policies[kind], cfg)
+            ep_wall[kind] += time.perf_counter() - t
+            outcomes.add(row.get("outcome"))
+        for kind, w in ep_wall.items():
+            wall[kind] += w
+        ratios.append(ep_wall["inprocess"] / ep_wall["remote"])
+        same = same and len(outcomes) == 1
+    return wall, ratios, same
+
+
 def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = None, loop_policy: str = "gennav",
                  checkpoint: str | None = None, shm: bool = True) -> dict:
-    from sim_eval.closed_loop import LoopConfig
-    from sim_eval.run import load_episodes, run_suite
-    from sim_eval.suites import suite_path
     rng = np.random.default_rng(0)
     out: dict = {"calls": calls, "shm": shm}
     for label, w, h, depth in CONFIGS:
@@ -128,24 +153,18 @@ def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = N
         out[f"overhead_ms_{label}"] = round(rem - inproc, 3)
     specs = load_episodes(suite_path(suite), episodes)
     cfg = LoopConfig()
-    wall = {"inprocess": 0.0, "remote": 0.0}
-    outcomes = {}
-    with tempfile.TemporaryDirectory(prefix="sim-eval-bench-remote-") as tmp, \
-            ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
+    with ServerProcess(loop_policy, checkpoint=checkpoint) as srv:
         policies = {"inprocess": make_policy(loop_policy, checkpoint=checkpoint),
                     "remote": make_policy("remote", url=srv.url, shm=shm)}
-        for kind, policy in policies.items():
-            run_suite(specs[:1], policy, Path(tmp) / f"warm-up-{kind}", cfg=cfg, quiet=True)   # JIT, caches
-        for i, kind in enumerate(("inprocess", "remote", "remote", "inprocess")):   # ABBA: load drift cancels
-            t = time.perf_counter()
-            summary = run_suite(specs, policies[kind], Path(tmp) / f"{i}-{kind}", cfg=cfg, quiet=True)
-            wall[kind] += time.perf_counter() - t
-            outcomes.setdefault(kind, summary.get("outcomes"))
+        for policy in policies.values():
+            run_episode(specs[0], policy, cfg)                        # warm-up: JIT, caches, connection
+        wall, ratios, same = _interleaved_walls(specs, policies, cfg)
         policies["remote"].close()
     n = 2 * len(specs)
-    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA",
+    out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA per episode",
                 "episodes_per_min_inprocess": round(60 * n / wall["inprocess"], 2),
                 "episodes_per_min_remote": round(60 * n / wall["remote"], 2),
                 "remote_over_inprocess": round(wall["inprocess"] / wall["remote"], 3),
-                "same_outcomes": outcomes["inprocess"] == outcomes["remote"]})
+                "remote_over_inprocess_episode_median": round(float(np.median(ratios)), 3),
+                "same_outcomes": same})
     return out

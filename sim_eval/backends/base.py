@@ -26,6 +26,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Hashable, Iterable, Iterator, Protocol, runtime_checkable
 
+from envs import kernel_threads
 from envs.errors import InputError
 
 DEFAULT_RETRIES = 2          # re-runs of a task whose worker died (so 3 attempts in all)
@@ -116,6 +117,7 @@ def limit_threads() -> None:
     """One compute thread per worker: the backend provides the parallelism."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ[var] = "1"
+    kernel_threads.set_threads(1)
     try:
         import cv2
         cv2.setNumThreads(1)
