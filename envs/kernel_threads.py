@@ -2,8 +2,9 @@
 
 The raster and the area resize run once per frame while nothing else in a
 single-process closed loop computes (the policy waits for the frame), so
-their rows are split over `threads()` threads: thread t of n takes every n-th
-band. Every output pixel is computed exactly as in one thread, so frames are
+their rows are split over `threads()` threads: the frame is cut into
+interleaved pieces (piece c of k takes every k-th band of rows) that the
+threads take in turn. Every output pixel is computed exactly as in one thread, so frames are
 identical whatever the count. Worker processes (`--workers`, Ray) set one
 thread (their parallelism is the processes). The pool is made per process,
 on first use, so a forked child never waits on its parent's threads.
@@ -11,11 +12,13 @@ on first use, so a forked child never waits on its parent's threads.
 """
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 MAX_THREADS = 8
+CHUNKS_PER_THREAD = 4
 
 
 def _default() -> int:
@@ -52,18 +55,33 @@ def _get_pool(n: int) -> ThreadPoolExecutor:
     return _pool
 
 
-def split(work: Callable[[int, int], object], n: int | None = None) -> None:
-    """Run `work(t, n)` for t in 0..n-1 (n: `threads()` unless given), t = 0 in
-    the caller's thread; re-raises the first failure. `work` must release the
-    GIL (a nogil kernel) to gain."""
-    n = _threads if n is None else int(n)
-    if n == 1:
-        work(0, 1)
+def chunks(n_threads: int | None = None) -> int:
+    """How many pieces `split` cuts a frame's work into for `n_threads`."""
+    n = _threads if n_threads is None else int(n_threads)
+    return 1 if n == 1 else CHUNKS_PER_THREAD * n
+
+
+def split(work: Callable[[int, int], object], n_chunks: int | None = None) -> None:
+    """Run `work(c, n_chunks)` for every chunk c in 0..n_chunks-1 (default
+    `chunks()`). The caller's thread and the pool's take the next chunk as
+    they get free, so a thread that the OS holds back (another process on its
+    core) delays the frame by about one chunk, not half of it. Re-raises the
+    first failure. `work` must release the GIL (a nogil kernel) to gain."""
+    k = chunks() if n_chunks is None else int(n_chunks)
+    n = min(_threads, k)
+    if n <= 1:
+        for c in range(k):
+            work(c, k)
         return
+    todo = itertools.count()              # next() on a count is atomic under the GIL
+
+    def take() -> None:
+        while (c := next(todo)) < k:
+            work(c, k)
     pool = _get_pool(n)
-    futures = [pool.submit(work, t, n) for t in range(1, n)]
+    futures = [pool.submit(take) for _ in range(n - 1)]
     try:
-        work(0, n)
+        take()
     finally:
         for f in futures:
             f.result()

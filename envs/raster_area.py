@@ -64,6 +64,6 @@ def resize_area(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
             and 2 * img.shape[1] == 5 * w and 2 * img.shape[0] == 5 * h and w % 2 == 0 and h % 2 == 0):
         out = np.empty((h, w, 3), np.uint8)
         src = np.ascontiguousarray(img)
-        kernel_threads.split(lambda t, n: _area_2_5(src, out, t, n))
+        kernel_threads.split(lambda c, k: _area_2_5(src, out, c, k))
         return out
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)

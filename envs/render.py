@@ -311,20 +311,20 @@ class Renderer:
         setup = raster_bands.setup_faces(verts, fptr, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
                                          W, H, bbox)
         rgb, depth, road, instance = self._outputs()
-        n_threads = kernel_threads.threads()
-        amodals = [amodal] + [np.zeros_like(amodal) for _ in range(n_threads - 1)]
-        countss = [np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64) for _ in range(n_threads)]
+        k = kernel_threads.chunks()             # pieces of interleaved bands, each with its own pixel counts
+        amodals = [amodal] + [np.zeros_like(amodal) for _ in range(k - 1)]
+        countss = [np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64) for _ in range(k)]
 
-        def bands(t: int, n: int) -> None:      # every n-th band of rows, its own pixel counts
+        def bands(c: int, k: int) -> None:
             raster_bands.render_bands(rows, read, R, C, K.fx, K.fy, K.cx, K.cy, *setup, fsurf, fflags, fobj,
-                                      self._ids, self._invz, self._stamp, amodals[t], scolor, sinst, sroad, self._sky,
-                                      rgb, depth, road, instance, countss[t], want_inst and n_obj > 0,
-                                      bool(needs.rgb), bool(needs.depth), True, want_inst, t, n)
-        kernel_threads.split(bands, n_threads)
+                                      self._ids, self._invz, self._stamp, amodals[c], scolor, sinst, sroad, self._sky,
+                                      rgb, depth, road, instance, countss[c], want_inst and n_obj > 0,
+                                      bool(needs.rgb), bool(needs.depth), True, want_inst, c, k)
+        kernel_threads.split(bands, k)
         counts = countss[0]
-        for t in range(1, n_threads):
-            amodal += amodals[t]
-            counts += countss[t]
+        for c in range(1, k):
+            amodal += amodals[c]
+            counts += countss[c]
         if self.appearance is not None and needs.rgb:    # shading reads depth and road: whole rows when rgb is read
             seed = zlib.crc32(f"{x:.2f},{y:.2f},{h:.3f}".encode())      # rain streaks: per pose, so replays match
             rgb[:] = apply_appearance(rgb, depth, road, self.appearance, cam.spec.fov_deg, seed, x)

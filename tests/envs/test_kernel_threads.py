@@ -57,11 +57,26 @@ def test_set_threads_checks_its_range(restore_threads):
             kernel_threads.set_threads(bad)
 
 
+def test_every_chunk_runs_once_on_the_threads(restore_threads):
+    import threading
+    kernel_threads.set_threads(2)
+    done, who = [], set()
+
+    def work(c, k):
+        assert k == kernel_threads.chunks() == 2 * kernel_threads.CHUNKS_PER_THREAD
+        done.append(c)
+        who.add(threading.get_ident())
+    for _ in range(20):
+        kernel_threads.split(work)
+    assert sorted(done) == sorted(list(range(kernel_threads.chunks())) * 20)
+    assert threading.get_ident() in who
+
+
 def test_a_failure_in_a_worker_thread_reaches_the_caller(restore_threads):
-    def work(t, n):
-        if t == 1:
-            raise RuntimeError("band 1 failed")
-    with pytest.raises(RuntimeError, match="band 1 failed"):
+    def work(c, k):
+        if c == 1:
+            raise RuntimeError("chunk 1 failed")
+    with pytest.raises(RuntimeError, match="chunk 1 failed"):
         kernel_threads.split(work, 2)
 
 
