@@ -5,9 +5,9 @@ after ImageNet-C / nuScenes-C. Pure: the input is never written; the same
 Per-pixel noise is cut from a per-process noise bank at an offset drawn from
 the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
 with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
-on the value) from the value and the bank's noise index in one pass: shot
-noise computed in vectorised float32 lanes, low light looked up in a (value,
-noise index) table (sim_eval.stress.kernels). The whole-frame corruptions (camera crash,
+on the value) from the value and the bank's noise index in one vectorised
+float32 pass (sim_eval.stress.kernels; low light's tone curve as a polynomial
+that rounds to it exactly, a (value, noise index) table as the fallback). The whole-frame corruptions (camera crash,
 frame lost, rolling latency) live in sim_eval.stress.apply: they need the
 frame history."""
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 import simplejpeg
 
 from sim_eval.stress import kernels as K
+from sim_eval.stress.kernels import Z_LEVELS
 
 # parameters per severity 1..5 (index 0 = severity 1); pixel values are 0-255
 GAUSSIAN_SIGMA = (0.08, 0.12, 0.18, 0.26, 0.38)          # ImageNet-C, on [0, 1]
@@ -30,6 +31,15 @@ MOTION_EXPOSURE_S = (1 / 60, 1 / 30, 1 / 15, 1 / 8, 1 / 4)
 BRIGHTNESS_SHIFT = (0.1, 0.2, 0.3, 0.4, 0.5)             # ImageNet-C, added to every channel
 LOW_LIGHT_GAIN = (0.55, 0.4, 0.28, 0.18, 0.1)            # with gamma 1.3 and sensor noise
 LOW_LIGHT_SIGMA = (3.0, 4.5, 6.0, 8.0, 10.0)
+# low light's tone curve 255 g (x / 255)^1.3, rounded, as a degree-6 polynomial in x / 255 per severity: fitted
+# (a linear program) to round to the curve's exact integers with the widest margin, 0.008-0.019 grey from a
+# rounding edge (float32 evaluation errs by ~1e-5); checked on all 256 values before use (_low_light_poly)
+LOW_LIGHT_POLY = (
+    (-0.3863643153, 54.10559241, 234.4230458, -405.847053, 508.2759822, -347.5947871, 97.39233778),
+    (-0.2472834634, 37.7617775, 194.2390282, -415.1031674, 631.2621317, -509.1061969, 163.2319771),
+    (0.002942231576, 21.49085032, 165.8821541, -358.3343602, 501.9287575, -366.4791066, 106.9796693),
+    (-0.1327530907, 18.25212281, 73.42461946, -126.9429285, 166.215117, -121.3706047, 36.52647818),
+    (-0.1053590031, 11.07742946, 31.73271771, -34.9272786, 26.0601101, -9.018285663, 0.6979752167))
 CONTRAST_FACTOR = (0.4, 0.3, 0.2, 0.1, 0.05)             # ImageNet-C
 JPEG_QUALITY = (25, 18, 15, 10, 7)                       # ImageNet-C
 QUANT_BITS = (5, 4, 3, 2, 1)
@@ -60,12 +70,35 @@ def _lut(fn) -> np.ndarray:
     return np.clip(np.round(fn(x)), 0, 255).astype(np.uint8)
 
 
+def _low_light_curve(severity: int) -> np.ndarray:
+    """The darkened value of each grey level (uint8, 256): gain and gamma 1.3, rounded."""
+    return _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[severity - 1] * (x / 255.0) ** 1.3)
+
+
 @lru_cache(maxsize=16)
 def _low_light_table(severity: int) -> np.ndarray:
     """(256, Z_LEVELS) uint8: the darkened value v with noise z(q), saturated (cached)."""
-    i = severity - 1
-    curve = _lut(lambda x: 255.0 * LOW_LIGHT_GAIN[i] * (x / 255.0) ** 1.3).astype(np.float64)[:, None]
-    return np.clip(np.round(curve + LOW_LIGHT_SIGMA[i] * K.z_of_index()[None, :]), 0, 255).astype(np.uint8)
+    curve = _low_light_curve(severity).astype(np.float64)[:, None]
+    return np.clip(np.round(curve + LOW_LIGHT_SIGMA[severity - 1] * K.z_of_index()[None, :]), 0, 255).astype(np.uint8)
+
+
+def _low_light_noise(severity: int) -> tuple[float, float]:
+    """(a1, a0): sigma z(q) = a1 q + a0, both exact in float32 (sigma is a multiple of 1/2)."""
+    sigma = LOW_LIGHT_SIGMA[severity - 1]
+    return sigma / 8.0, -sigma * (Z_LEVELS / 2 - 0.5) / 8.0
+
+
+@lru_cache(maxsize=16)
+def _low_light_poly(severity: int) -> np.ndarray | None:
+    """The tone curve's polynomial in v (float32, 7 coefficients) if kernels.low_light
+    with it gives the table's every (value, noise index) pair on this machine, else
+    None (low light then looks the table up: the same pixels, slower)."""
+    p = (np.asarray(LOW_LIGHT_POLY[severity - 1]) / 255.0 ** np.arange(7)).astype(np.float32)
+    img = np.repeat(np.arange(256, dtype=np.uint8), Z_LEVELS)                  # every value with every index
+    bank = np.tile(np.arange(Z_LEVELS, dtype=np.uint8), 256)
+    out = np.empty_like(img)
+    K.low_light(img, bank, 0, 0, img.shape[0], p, *_low_light_noise(severity), out)
+    return p if np.array_equal(out, _low_light_table(severity).reshape(-1)) else None
 
 
 class _NoiseBank:
@@ -122,6 +155,20 @@ def _shot(img: np.ndarray, seed: int, severity: int) -> np.ndarray:
     out = np.empty_like(img)
     K.shot_noise(np.ascontiguousarray(img).reshape(-1), bank.reshape(-1), (oy * bank.shape[1] + ox) * 3,
                  bank.shape[1] * 3, w * 3, 255.0 / SHOT_PHOTONS[severity - 1], out.reshape(-1))
+    return out
+
+
+def _low_light(img: np.ndarray, seed: int, severity: int) -> np.ndarray:
+    """The curve and the noise in one vectorised float32 pass (the noise index cut from the bank)."""
+    p = _low_light_poly(severity)
+    if p is None:
+        return _table_noise(img, _low_light_table(severity), seed)
+    h, w = img.shape[:2]
+    bank = _BANK.index(h, w)
+    oy, ox = _offset(seed)
+    out = np.empty_like(img)
+    K.low_light(np.ascontiguousarray(img).reshape(-1), bank.reshape(-1), (oy * bank.shape[1] + ox) * 3,
+                bank.shape[1] * 3, w * 3, p, *_low_light_noise(severity), out.reshape(-1))
     return out
 
 
@@ -243,9 +290,9 @@ def brightness(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:
 
 
 def low_light(img: np.ndarray, severity: int, seed: int) -> np.ndarray:
-    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one table pass)."""
+    """Under-exposed: gain and gamma 1.3 darken the frame, then sensor noise (one pass)."""
     _check(img)
-    return _table_noise(img, _low_light_table(severity), seed)
+    return _low_light(img, seed, severity)
 
 
 def contrast(img: np.ndarray, severity: int, seed: int = 0) -> np.ndarray:

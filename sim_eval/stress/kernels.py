@@ -1,7 +1,8 @@
 """Numba kernels of the sensor corruptions that OpenCV cannot do in one
 saturating op, or does slowly: value-dependent noise driven by a per-pixel
-noise index (shot noise: computed in float32 lanes, vectorised; low light: a
-(value, noise index) table lookup), the horizontal box of motion blur (sums
+noise index, computed in vectorised float32 lanes (shot noise: its square
+root; low light: its tone curve as a polynomial exact after rounding, the
+(value, noise index) table as the fallback), the horizontal box of motion blur (sums
 by doubling over a row in cache) and the lens-dirt blend (vectorised over
 each row's dirty span). Loops index slices with the loop variable: an
 offset index (`a[i + k]`) gets numba's negative-index wrap, which keeps
@@ -24,14 +25,31 @@ def index_of_z(z: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(z * 8.0 + Z_LEVELS / 2), 0, Z_LEVELS - 1).astype(np.uint8)
 
 
+PREFETCH_ROWS = 2       # rows ahead the noise kernels touch (a cold frame costs ~0.6 ms more without)
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy", inline="always")
+def _touch(a, lo, n):
+    """Reads one byte per 64-byte line of a[lo:lo + n] (clipped to the array): a
+    software prefetch. The compute-heavy loops below keep few cache misses in
+    flight, so a frame not in cache stalls them; touching a row ahead lets
+    the misses overlap. The OR of the bytes is returned so the reads stay."""
+    acc = np.uint8(0)
+    for j in range(lo, min(lo + n, a.shape[0]), 64):
+        acc |= a[j]
+    return acc
+
+
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
 def shot_noise(img, bank, start, bank_row, row, k, out):
     """out = round(v + sqrt(v k) z) (half up; exact halves are rare), saturated: photon noise of std sqrt(v k)
     at the value v, z = (q - 31.5) / 8 from the noise index q. img and out are
     flat frames of `row` bytes a row; bank is flat, the frame's first byte at
-    `start`, its rows `bank_row` bytes apart."""
+    `start`, its rows `bank_row` bytes apart. Returns a byte of no meaning (_touch)."""
     k = np.float32(k)
+    acc = np.uint8(0)
     for y in range(out.shape[0] // row):
+        acc |= _touch(img, (y + PREFETCH_ROWS) * row, row)
         ir = img[y * row:(y + 1) * row]
         br = bank[start + y * bank_row:start + y * bank_row + row]
         orow = out[y * row:(y + 1) * row]
@@ -40,12 +58,39 @@ def shot_noise(img, bank, start, bank_row, row, k, out):
             z = np.float32(br[i]) * np.float32(0.125) - np.float32(31.5 / 8)
             o = min(max(v + np.sqrt(v * k) * z + np.float32(0.5), np.float32(0.0)), np.float32(255.0))
             orow[i] = np.uint8(np.int32(o))
+    return acc
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy", boundscheck=False)
+def low_light(img, bank, start, bank_row, row, p, a1, a0, out):
+    """out = rint(rint(curve(v)) + a1 q + a0), saturated (rint: half to even):
+    the tone curve a degree-6 polynomial p (coefficients p[0] + p[1] v + ...)
+    whose rounding is the curve's exactly (corruptions checks it on all 256
+    values), the noise a1 q + a0 = sigma z(q) exact in float32. All in
+    vectorised float32 lanes: no table gather (LLVM emits none here), which
+    made the table version scalar. Layout and return as shot_noise."""
+    p0, p1, p2, p3, p4, p5, p6 = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    a1 = np.float32(a1)
+    a0 = np.float32(a0)
+    acc = np.uint8(0)
+    for y in range(out.shape[0] // row):
+        acc |= _touch(img, (y + PREFETCH_ROWS) * row, row)
+        ir = img[y * row:(y + 1) * row]
+        br = bank[start + y * bank_row:start + y * bank_row + row]
+        orow = out[y * row:(y + 1) * row]
+        for i in range(row):
+            x = np.float32(ir[i])
+            c = (((((p6 * x + p5) * x + p4) * x + p3) * x + p2) * x + p1) * x + p0
+            o = np.rint(np.rint(c) + (np.float32(br[i]) * a1 + a0))
+            orow[i] = np.uint8(np.int32(min(max(o, np.float32(0.0)), np.float32(255.0))))
+    return acc
 
 
 @njit(cache=True, nogil=True)
 def table_noise(img, bank, oy, ox, table, out):
     """out = table[v, q]: the value v with the noise of index q at that pixel
-    (q from `bank` at offset (oy, ox)); table is (256, Z_LEVELS) uint8."""
+    (q from `bank` at offset (oy, ox)); table is (256, Z_LEVELS) uint8. Low
+    light's fallback (scalar: one gather a byte) if its polynomial misses."""
     h, w, _ = img.shape
     n = w * 3
     tf = table.reshape(-1)

@@ -41,6 +41,15 @@ def test_low_light_is_the_formula(img, severity):
     assert np.array_equal(got, want)
 
 
+@pytest.mark.parametrize("severity", [1, 2, 3, 4, 5])
+def test_low_light_polynomial_rounds_to_the_curve(img, severity):
+    """The vectorised path (tone curve as a polynomial) is taken and gives the
+    table's value for every (grey level, noise index) pair; the table path
+    (its fallback) gives the same frame."""
+    assert C._low_light_poly(severity) is not None
+    assert np.array_equal(C.low_light(img, severity, 4), C._table_noise(img, C._low_light_table(severity), 4))
+
+
 @pytest.mark.parametrize("severity", [1, 3, 5])
 def test_pixelate_repeats_the_block_sample(img, severity):
     h, w = img.shape[:2]
