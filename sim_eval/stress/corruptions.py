@@ -50,8 +50,8 @@ OPEN_LOOP_MOTION = (8.0, 0.0)                            # (speed m/s, yaw rate 
 FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m/s): a point 3 m aside at 10 m
 
 _BANK_PAD = 48
-BOX_MAX = 257           # the longest box kernels.box_rows sums in uint16 (257 x 255 < 2^16)
-BOX_PASSES_MAX = 8      # more passes: cv2.blur (as cheap from ~6 on; 8 covers open loop's n = 31 at 640 px)
+BOX_MAX = 257           # the longest box the row kernels sum in uint16 (257 x 255 < 2^16); longer: cv2.blur
+BOX_PASSES_MAX = 3      # more passes: kernels.box_rows_long (its cost does not grow with n; box_rows' does)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
@@ -257,7 +257,7 @@ def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float 
     n = motion_blur_length(severity, img.shape[1], fov_deg, speed_mps, yaw_rate)
     if n <= 1:
         return img.copy()
-    if n > BOX_MAX or n >= img.shape[1] or box_passes(n) > BOX_PASSES_MAX:
+    if n > BOX_MAX or n >= img.shape[1]:
         return cv2.blur(img, (n, 1))
     return box_blur_rows(img, n)
 
@@ -268,13 +268,19 @@ def box_passes(n: int) -> int:
 
 
 def box_blur_rows(img: np.ndarray, n: int) -> np.ndarray:
-    """A horizontal box of n pixels, the row's ends reflected (kernels.box_rows:
-    the exact rounded mean; `cv2.blur(img, (n, 1))` is within one grey level
-    of it and costs 1.1-1.4x as much up to ~6 passes, for 2 <= n <= BOX_MAX)."""
+    """A horizontal box of n pixels, the row's ends reflected: the exact rounded
+    mean, for 2 <= n <= BOX_MAX (`cv2.blur(img, (n, 1))` is within one grey
+    level of it and costs 1.3-1.5x as much from n ~ 10 on). Short boxes by
+    doubling (kernels.box_rows), the others by a recurrence over sums of 8
+    pixels (kernels.box_rows_long, ~1.7 ms at 1600x900 whatever n)."""
     h, w = img.shape[:2]
     a = np.empty(3 * (w + n - 1), np.uint16)
     out = np.empty_like(img)
-    K.box_rows(_rows(img), out.reshape(h, -1), n, round(2 ** 24 / n), a, np.empty_like(a), np.empty(3 * w, np.uint16))
+    if box_passes(n) <= BOX_PASSES_MAX:
+        K.box_rows(_rows(img), out.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16))
+    else:
+        K.box_rows_long(_rows(img), out.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16),
+                        np.empty(3 * K.LONG_BOX_BLOCK, np.uint16))
     return out
 
 

@@ -25,6 +25,8 @@ def index_of_z(z: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(z * 8.0 + Z_LEVELS / 2), 0, Z_LEVELS - 1).astype(np.uint8)
 
 
+LONG_BOX_LEVELS = 3     # box_rows_long: sums of 2^3 pixels, a recurrence 8 pixels long (a constant, so that
+LONG_BOX_BLOCK = 1 << LONG_BOX_LEVELS     # LLVM sees the dependence distance and vectorises within it)
 PREFETCH_ROWS = 2       # rows ahead the noise kernels touch (a cold frame costs ~0.6 ms more without)
 
 
@@ -124,11 +126,22 @@ def _accumulate(acc, src, start, count, first):
             acc[i] += part[i]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _mean_scale(n):
+    """(inv, bias) with int(sum * inv + bias) = floor(sum / n + 1/2) exactly in
+    float32 for every sum <= 255 n (n <= 257): sum / n + 1/2 is a multiple of
+    1 / (2 n), so a non-integer is >= 1 / (2 n) below the next integer and the
+    bias's extra 1 / (4 n) (>= 1e-3) lifts exact halves over float32's error
+    (< 5e-5) without reaching it. Float lanes: the fixed-point product needs 64
+    bits in numba's typing, which LLVM ran in 4 slow lanes."""
+    return np.float32(1.0 / n), np.float32(0.5 + 0.25 / n)
+
+
 @njit(cache=True, nogil=True, boundscheck=False)
-def box_rows(img, out, n, mul, a, b, acc):
+def box_rows(img, out, n, a, b, acc):
     """out = the mean of the n pixels [x - n // 2, x + (n - 1) // 2] of each row
     (OpenCV's box anchor; the row's ends reflected as BORDER_REFLECT_101),
-    rounded by fixed point, (sum * mul + 2^23) >> 24 with mul = 2^24 / n.
+    rounded half up (_mean_scale).
     Sums of 2^k pixels are built by doubling and the n-sum from the binary
     digits of n: O(log n) vectorised passes over a row in cache, in uint16
     (n <= 257). img and out are (h, 3 w) uint8; a and b hold a padded row
@@ -137,9 +150,11 @@ def box_rows(img, out, n, mul, a, b, acc):
     w = m // 3
     left = n // 2
     total = 3 * (w + n - 1)
-    mul32 = np.uint32(mul)
-    half = np.uint32(1 << 23)
+    inv, bias = _mean_scale(n)
+    flat = img.reshape(-1)
+    ahead = np.uint8(0)
     for y in range(img.shape[0]):
+        ahead |= _touch(flat, (y + PREFETCH_ROWS) * m, m)
         row = img[y]
         body = a[3 * left:3 * left + m]
         for i in range(m):
@@ -169,10 +184,85 @@ def box_rows(img, out, n, mul, a, b, acc):
         orow = out[y]
         if first:
             for i in range(m):
-                orow[i] = np.uint8((np.uint32(last[i]) * mul32 + half) >> np.uint32(24))
+                orow[i] = np.uint8(np.int32(np.float32(last[i]) * inv + bias))
         else:
             for i in range(m):
-                orow[i] = np.uint8((np.uint32(acc[i] + last[i]) * mul32 + half) >> np.uint32(24))
+                orow[i] = np.uint8(np.int32(np.float32(acc[i] + last[i]) * inv + bias))
+    return ahead
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def _pad_row(row, a, w, n, left):
+    """a[3 left:3 (left + w)] = the row, its ends reflected (BORDER_REFLECT_101) out to 3 (w + n - 1) values."""
+    m = 3 * w
+    body = a[3 * left:3 * left + m]
+    for i in range(m):
+        body[i] = row[i]
+    for j in range(left):                              # x = j - left < 0 reflects to left - j
+        x = min(left - j, w - 1)
+        for c in range(3):
+            a[3 * j + c] = row[3 * x + c]
+    for j in range(left + w, w + n - 1):               # x = j - left >= w reflects to 2 (w - 1) - x
+        x = max(2 * (w - 1) - (j - left), 0)
+        for c in range(3):
+            a[3 * j + c] = row[3 * x + c]
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def box_rows_long(img, out, n, a, b, s, r):
+    """box_rows' output for long boxes at a cost that does not grow with n:
+    the window sums s[x] = s[x - k] + B[x + n - k] - B[x - k] (k = 2^levels
+    pixels, B the sums of k pixels from `levels` doublings) in blocks of k
+    pixels, each block one vectorised loop; the first block is q = n // k
+    B's plus the n % k pixels left (r, from the doublings' partial sums).
+    img, out, a, b as box_rows; s holds a row (3 w uint16), r 3 k."""
+    m = img.shape[1]
+    w = m // 3
+    left = n // 2
+    total = 3 * (w + n - 1)
+    levels = LONG_BOX_LEVELS
+    k = LONG_BOX_BLOCK
+    q = n // k
+    rest = n - q * k
+    first = min(k, w)
+    inv, bias = _mean_scale(n)
+    flat = img.reshape(-1)
+    ahead = np.uint8(0)
+    for y in range(img.shape[0]):
+        ahead |= _touch(flat, (y + PREFETCH_ROWS) * m, m)
+        _pad_row(img[y], a, w, n, left)
+        r[:] = 0
+        cur = a
+        p = 1
+        off = q * k                                    # the first window's leftover pixels start here
+        flip = False
+        for j in range(levels):                        # cur[i] = the sum of p pixels from byte i
+            if (rest >> j) & 1:
+                part = cur[3 * off:3 * off + 3 * first]
+                for i in range(3 * first):
+                    r[i] += part[i]
+                off += p
+            _add_shifted(cur, b if not flip else a, 3 * p, total - 3 * (2 * p - 1))
+            flip = not flip
+            cur = b if flip else a
+            p *= 2
+        s0 = s[:3 * first]
+        for i in range(3 * first):
+            s0[i] = r[i]
+        for t in range(q):
+            part = cur[3 * t * k:3 * t * k + 3 * first]
+            for i in range(3 * first):
+                s0[i] += part[i]
+        if first < w:                                  # one loop, the dependence LONG_BOX_BLOCK pixels back
+            count = m - 3 * LONG_BOX_BLOCK
+            hi = cur[3 * n:3 * n + count]
+            lo = cur[:count]
+            for i in range(count):
+                s[i + 3 * LONG_BOX_BLOCK] = s[i] + hi[i] - lo[i]
+        orow = out[y]
+        for i in range(m):
+            orow[i] = np.uint8(np.int32(np.float32(s[i]) * inv + bias))
+    return ahead
 
 
 @njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)

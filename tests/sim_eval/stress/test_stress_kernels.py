@@ -106,19 +106,54 @@ def test_jpeg_compresses_the_frame_as_rgb(img, severity):
     assert C.psnr(got, ref) > C.psnr(as_bgr, ref) + 3.0
 
 
-@pytest.mark.parametrize("n", [2, 3, 8, 37, 118, 257])
-def test_box_rows_is_the_reflected_box_mean(img, n):
-    """The horizontal box of n pixels (motion blur) equals the rounded mean of
-    the window [x - n // 2, x + (n - 1) // 2], row ends reflected (BORDER_REFLECT_101)."""
-    img = np.ascontiguousarray(np.concatenate([img, img[:, ::-1]], axis=1)[:, :300])   # a row longer than n
+def _box_kernels(img, n):
+    """Both row kernels' output for a box of n (each is exact for every n <= BOX_MAX)."""
+    h, w = img.shape[:2]
+    a = np.empty(3 * (w + n - 1), np.uint16)
+    rows, long_ = np.empty_like(img), np.empty_like(img)
+    K.box_rows(C._rows(img), rows.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16))
+    K.box_rows_long(C._rows(img), long_.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16),
+                    np.empty(3 * K.LONG_BOX_BLOCK, np.uint16))
+    return rows, long_
+
+
+def _reflected_box_mean(img, n):
     w = img.shape[1]
     left = n // 2
     idx = np.arange(w)[:, None] + np.arange(-left, n - left)[None, :]
     idx = np.abs(idx)
     idx = np.where(idx >= w, 2 * (w - 1) - idx, idx)
-    want = np.floor(img[:, idx, :].astype(np.int64).sum(axis=2) / n + 0.5)
+    return np.floor(img[:, idx, :].astype(np.int64).sum(axis=2) / n + 0.5)
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 8, 9, 37, 77, 118, 255, 257])
+def test_box_rows_is_the_reflected_box_mean(img, n):
+    """The horizontal box of n pixels (motion blur) equals the rounded mean of
+    the window [x - n // 2, x + (n - 1) // 2], row ends reflected (BORDER_REFLECT_101)."""
+    img = np.ascontiguousarray(np.concatenate([img, img[:, ::-1]], axis=1)[:, :300])   # a row longer than n
+    want = _reflected_box_mean(img, n)
+    rows, long_ = _box_kernels(img, n)
+    assert np.array_equal(rows, want) and np.array_equal(long_, want)
     assert np.array_equal(C.box_blur_rows(img, n), want)
     assert np.abs(C.box_blur_rows(img, n).astype(int) - cv2.blur(img, (n, 1))).max() <= 1
+
+
+@pytest.mark.parametrize("w", [3, 8, 9, 12])
+def test_box_rows_long_on_rows_about_one_block(img, w):
+    """Rows not longer than the recurrence's block (the first block only) and just longer."""
+    img = np.ascontiguousarray(img[:5, :w])
+    for n in (2, 5, w - 1):
+        if n >= 2:
+            assert np.array_equal(_box_kernels(img, n)[1], _reflected_box_mean(img, n)), (w, n)
+
+
+def test_mean_scale_rounds_every_sum():
+    """int(sum * inv + bias) in float32 = floor(sum / n + 1/2) for every window sum of every n."""
+    for n in range(2, C.BOX_MAX + 1):
+        inv, bias = K._mean_scale(n)
+        total = np.arange(255 * n + 1)
+        got = (total.astype(np.float32) * np.float32(inv) + np.float32(bias)).astype(np.int64)
+        assert np.array_equal(got, (2 * total + n) // (2 * n)), n
 
 
 @pytest.mark.parametrize("severity", [1, 5])
