@@ -78,22 +78,24 @@ def light_map(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float
 def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None, app: Appearance,
                      fov_deg: float = 64.0, seed: int = 0, phase_m: float = 0.0) -> np.ndarray:
     """The frame under `app` (rgb is not modified; depth/road only read).
-    Saturating uint8 OpenCV ops and one fused pass for fog; the sky (infinite
-    depth) as a uint8 mask; the night light map at 1/4 resolution."""
+    Saturating uint8 OpenCV ops and one fused pass for fog; the dusk sky
+    (infinite depth) as a uint8 mask; the night light map at 1/4 resolution,
+    its product with the frame and the night sky in one fused pass."""
     if app.is_clear_day:
         return rgb.copy()
     h, w = depth.shape
     img = rgb
     sky = None
-    if app.time_of_day != "day":
+    if app.time_of_day == "dusk":
         sky = cv2.compare(depth, SKY_DEPTH, cv2.CMP_GT)                      # 255 where depth is infinite
     if app.time_of_day == "night":
         step = 4
         light = np.minimum(_small_light(depth, fov_deg, app.darkness, phase_m, step), 1.2)
         tint = (1.0, 0.95, 0.8)                                              # warm lamps
         small = cv2.merge([cv2.convertScaleAbs(light, alpha=200.0 * t) for t in tint])
-        img = cv2.multiply(img, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
-        cv2.copyTo(_flat(h, w, tuple(int(v) for v in NIGHT_SKY)), sky, img)
+        img = np.empty_like(rgb)
+        _night_kernel(np.ascontiguousarray(rgb), cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR),
+                      np.ascontiguousarray(depth, dtype=np.float32), NIGHT_SKY.astype(np.uint8), img)
     elif app.time_of_day == "dusk":
         g = 0.65 - 0.3 * app.darkness
         img = cv2.transform(img, np.diag([1.05 * g, 0.85 * g, 0.7 * g]).astype(np.float32))   # saturating
@@ -119,6 +121,8 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
 
 
 SKY_DEPTH = 3.0e38                   # depth above this is the sky (the renderer writes inf)
+SKY_DEPTH_F32 = np.float32(SKY_DEPTH)
+SKY_CHUNK = 32                       # _night_kernel tests the sky per chunk of pixels, then per pixel
 FOG_TABLE_STEP = 1.0 / 16            # metres per entry of the fog transmission table (the kernel's 16 / m)
 FOG_TABLE_SIZE = 16384               # 0 - 1024 m; beyond (and the sky) the last entry
 
@@ -156,6 +160,47 @@ def _fog_kernel(img, depth, table, terms, out):
                 orow[3 * x + c] = (v + 1 + (v >> 8)) >> 8      # v / 255 for v < 65536
 
 
+@njit(cache=True, nogil=True)
+def _night_kernel(img, light, depth, sky, out):
+    """out = img x light / 200 (cv2.multiply's arithmetic: (img / 200) x light in
+    float32, rounded half to even, saturated), the sky colour where the depth
+    is infinite: the multiply, the sky mask and its copy in one pass. A row
+    all sky is filled, a row without sky only multiplied; only rows with both
+    test the sky by chunks of SKY_CHUNK pixels, then (mixed chunks) per pixel:
+    a per-pixel branch over the frame cost ~1 ms."""
+    h, w = depth.shape
+    scale = np.float32(1.0 / 200.0)
+    top = np.float32(255.0)
+    for y in range(h):
+        dr = depth[y]
+        n = 0
+        for x in range(w):                             # a vectorised count (a branch per pixel is not)
+            n += dr[x] > SKY_DEPTH_F32
+        orow = out[y].reshape(-1)
+        if n == w:                                     # sky only
+            for x in range(w):
+                for c in range(3):
+                    orow[3 * x + c] = sky[c]
+            continue
+        ir = img[y].reshape(-1)
+        lr = light[y].reshape(-1)
+        for i in range(3 * w):
+            orow[i] = np.uint8(min(np.rint((np.float32(ir[i]) * scale) * np.float32(lr[i])), top))
+        if n == 0:
+            continue
+        for x0 in range(0, w, SKY_CHUNK):              # the sky in runs: chunks all sky or none are common
+            x1 = min(x0 + SKY_CHUNK, w)
+            k = 0
+            for x in range(x0, x1):
+                k += dr[x] > SKY_DEPTH_F32
+            if k == 0:
+                continue
+            for x in range(x0, x1):
+                if k == x1 - x0 or dr[x] > SKY_DEPTH_F32:
+                    for c in range(3):
+                        orow[3 * x + c] = sky[c]
+
+
 @lru_cache(maxsize=8)
 def _rain_matrix(r: float) -> np.ndarray:
     """Rain's colour transform: towards the pixel's grey by 0.35 r, then darker by 0.3 r."""
@@ -184,24 +229,52 @@ def _head_columns(w: int, h: int, fov_deg: float, step: int) -> np.ndarray:
 
 def _small_light(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
     """The night light map at 1/step resolution (see light_map). A point is lit
-    by its nearest lamp only (the next is 12.5 m further: < 2e-4 of it)."""
+    by its nearest lamp only (the next is 12.5 m further: < 2e-4 of it). Two
+    numba passes around numpy's exp (the float32 operations in numpy's order,
+    so the map is the all-numpy one's bit for bit, without its temporaries)."""
     h, w = depth.shape
     zs = _small(depth, step)
-    z = np.minimum(zs, 400.0).astype(np.float32)
     xn, yn = _rays(w, h, fov_deg, step)
-    xn, yn = xn[:, :z.shape[1]], yn[:z.shape[0]]
-    lat = np.abs(xn * z)                                   # the kerbs are symmetric: the nearer kerb's lamps
-    ambient = (0.16 - 0.11 * darkness) * np.exp(-z / 60.0)
-    head = _head_columns(w, h, fov_deg, step)[:, :z.shape[1]] * np.minimum(1.0, (9.0 / np.maximum(z, 1.0)) ** 2) \
-        * (yn > -0.02)
+    xn, yn = xn[0, :zs.shape[1]], yn[:zs.shape[0], 0]
+    amb_arg, lamp_arg, head = (np.empty(zs.shape, np.float32) for _ in range(3))
     first = -((phase_m % LAMP_SPACING_M))
-    k = np.clip(np.round((z - first) / LAMP_SPACING_M), 1, 6)          # the nearest of the 6 lamps ahead
-    dz = z - (first + LAMP_SPACING_M * k)
-    dl = lat - LAMP_LATERAL_M[1]
-    lamps = np.exp(-(dz * dz + dl * dl) / (2 * LAMP_RADIUS_M ** 2))
-    light = ambient + head + 0.95 * np.minimum(lamps, 1.0)
-    light[~np.isfinite(zs)] = 0.0
-    return light.astype(np.float32)
+    _light_terms(zs, xn, yn, _head_columns(w, h, fov_deg, step)[0, :zs.shape[1]], np.float32(first), amb_arg,
+                 lamp_arg, head)
+    light = np.empty(zs.shape, np.float32)
+    _light_sum(zs, np.float32(0.16 - 0.11 * darkness), np.exp(amb_arg), np.exp(lamp_arg), head, light)
+    return light
+
+
+@njit(cache=True, nogil=True)
+def _light_terms(zs, xn, yn, head_cols, first, amb_arg, lamp_arg, head):
+    """Per point: the ambient's and the nearest lamp's exp arguments and the headlight term."""
+    far = np.float32(400.0)
+    one = np.float32(1.0)
+    spacing = np.float32(LAMP_SPACING_M)
+    kerb = np.float32(LAMP_LATERAL_M[1])
+    two_r2 = np.float32(2 * LAMP_RADIUS_M ** 2)
+    for i in range(zs.shape[0]):
+        below = np.float32(yn[i] > np.float32(-0.02))
+        for j in range(zs.shape[1]):
+            z = min(zs[i, j], far)
+            lat = abs(xn[j] * z)                       # the kerbs are symmetric: the nearer kerb's lamps
+            amb_arg[i, j] = -z / np.float32(60.0)
+            r = np.float32(9.0) / max(z, one)
+            head[i, j] = head_cols[j] * min(one, r * r) * below
+            k = min(max(np.rint((z - first) / spacing), one), np.float32(6.0))   # the nearest of the 6 lamps ahead
+            dz = z - (first + spacing * k)
+            dl = lat - kerb
+            lamp_arg[i, j] = -(dz * dz + dl * dl) / two_r2
+
+
+@njit(cache=True, nogil=True)
+def _light_sum(zs, amb, amb_exp, lamp_exp, head, out):
+    """ambient + headlights + lamps; 0 where the depth is not finite (the sky)."""
+    one = np.float32(1.0)
+    for i in range(zs.shape[0]):
+        for j in range(zs.shape[1]):
+            v = amb * amb_exp[i, j] + head[i, j] + np.float32(0.95) * min(lamp_exp[i, j], one)
+            out[i, j] = v if np.isfinite(zs[i, j]) else np.float32(0.0)
 
 
 def _streaks(h: int, w: int, rain: float, seed: int) -> np.ndarray:

@@ -1,9 +1,11 @@
 """Scene appearance shaded from the render buffers: night darker and lit at the
 lamps, fog contrast falling with depth, GT untouched, bad values refused."""
+import cv2
 import numpy as np
 import pytest
 
-from envs.appearance import LAMP_LATERAL_M, LAMP_SPACING_M, Appearance, apply_appearance, light_map
+from envs.appearance import (LAMP_LATERAL_M, LAMP_SPACING_M, NIGHT_SKY, SKY_DEPTH, Appearance, _small_light,
+                             apply_appearance, light_map)
 from envs.config import ConfigError, from_dict
 from envs.families import get_family
 from envs.render import Renderer
@@ -103,3 +105,40 @@ def test_scenario_bad_appearance_is_one_line_naming_the_field(block, field, tmp_
     rc = main(["validate", str(p)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and f"appearance.{field}" in err and len(err.splitlines()) == 1, err
+
+
+def _numpy_small_light(depth, fov_deg, darkness, phase_m, step=4):
+    """The night light map in plain numpy float32 (the fused passes' reference)."""
+    h, w = depth.shape
+    zs = depth[step // 2::step, step // 2::step]
+    z = np.minimum(zs, 400.0).astype(np.float32)
+    f = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
+    xn = ((np.arange(0, w, step) + step / 2.0 - w / 2.0) / f).astype(np.float32)[None, :z.shape[1]]
+    yn = ((np.arange(0, h, step) + step / 2.0 - h / 2.0) / f).astype(np.float32)[:z.shape[0], None]
+    lat = np.abs(xn * z)
+    ambient = (0.16 - 0.11 * darkness) * np.exp(-z / 60.0)
+    head = (1.1 * np.exp(-(xn / 0.3) ** 2)).astype(np.float32) * np.minimum(1.0, (9.0 / np.maximum(z, 1.0)) ** 2) \
+        * (yn > -0.02)
+    first = -(phase_m % LAMP_SPACING_M)
+    k = np.clip(np.round((z - first) / LAMP_SPACING_M), 1, 6)
+    dz = z - (first + LAMP_SPACING_M * k)
+    dl = lat - LAMP_LATERAL_M[1]
+    light = ambient + head + 0.95 * np.minimum(np.exp(-(dz * dz + dl * dl) / (2 * 3.0 ** 2)), 1.0)
+    light[~np.isfinite(zs)] = 0.0
+    return light.astype(np.float32)
+
+
+@pytest.mark.parametrize("darkness, phase", [(0.0, 0.0), (0.5, 7.3), (1.0, 31.0)])
+def test_night_fused_passes_are_the_numpy_and_opencv_ones(frame, darkness, phase):
+    """The light map is numpy's bit for bit; the frame is cv2.multiply by the
+    upscaled map with the sky colour copied where the depth is infinite."""
+    light = _numpy_small_light(frame.depth, 64.0, darkness, phase)
+    assert np.array_equal(_small_light(frame.depth, 64.0, darkness, phase, 4), light)
+    h, w = frame.depth.shape
+    small = cv2.merge([cv2.convertScaleAbs(np.minimum(light, 1.2), alpha=200.0 * t) for t in (1.0, 0.95, 0.8)])
+    want = cv2.multiply(frame.rgb, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
+    sky = frame.depth > SKY_DEPTH
+    assert sky.any() and (~sky).any()
+    want[sky] = NIGHT_SKY.astype(np.uint8)
+    got = apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("night", darkness=darkness), phase_m=phase)
+    assert np.array_equal(got, want)
