@@ -51,7 +51,6 @@ FORWARD_FLOW = 0.03     # image speed of forward motion, in focal lengths per (m
 
 _BANK_PAD = 48
 BOX_MAX = 257           # the longest box the row kernels sum in uint16 (257 x 255 < 2^16); longer: cv2.blur
-BOX_PASSES_MAX = 3      # more passes: kernels.box_rows_long (its cost does not grow with n; box_rows' does)
 FAST_UPSAMPLE = False     # JPEG decoding: smooth ("fancy") chroma upsampling, as libjpeg by default
 
 
@@ -262,25 +261,21 @@ def motion_blur(img: np.ndarray, severity: int, seed: int = 0, speed_mps: float 
     return box_blur_rows(img, n)
 
 
-def box_passes(n: int) -> int:
-    """Row passes kernels.box_rows makes for a box of n: doublings plus partial sums."""
-    return n.bit_length() - 1 + bin(n).count("1") - 1
-
-
 def box_blur_rows(img: np.ndarray, n: int) -> np.ndarray:
     """A horizontal box of n pixels, the row's ends reflected: the exact rounded
     mean, for 2 <= n <= BOX_MAX (`cv2.blur(img, (n, 1))` is within one grey
-    level of it and costs 1.3-1.5x as much from n ~ 10 on). Short boxes by
-    doubling (kernels.box_rows), the others by a recurrence over sums of 8
-    pixels (kernels.box_rows_long, ~1.7 ms at 1600x900 whatever n)."""
+    level of it and costs 1.3-1.5x as much from n ~ 10 on). Boxes up to 8
+    pixels by doubling (kernels.box_rows, at most 4 passes), longer ones by a
+    recurrence over sums of 8 pixels (kernels.box_rows_long: its cost does
+    not grow with n, box_rows' does)."""
     h, w = img.shape[:2]
     a = np.empty(3 * (w + n - 1), np.uint16)
     out = np.empty_like(img)
-    if box_passes(n) <= BOX_PASSES_MAX:
+    if n <= K.LONG_BOX_BLOCK:
         K.box_rows(_rows(img), out.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16))
     else:
         K.box_rows_long(_rows(img), out.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16),
-                        np.empty(3 * K.LONG_BOX_BLOCK, np.uint16))
+                        np.empty(3 * K.LONG_BOX_RECUR, np.uint16))
     return out
 
 

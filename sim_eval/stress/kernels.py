@@ -25,8 +25,9 @@ def index_of_z(z: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(z * 8.0 + Z_LEVELS / 2), 0, Z_LEVELS - 1).astype(np.uint8)
 
 
-LONG_BOX_LEVELS = 3     # box_rows_long: sums of 2^3 pixels, a recurrence 8 pixels long (a constant, so that
-LONG_BOX_BLOCK = 1 << LONG_BOX_LEVELS     # LLVM sees the dependence distance and vectorises within it)
+LONG_BOX_LEVELS = 3     # box_rows_long: sums of 2^3 pixels (3 doublings) ...
+LONG_BOX_BLOCK = 1 << LONG_BOX_LEVELS
+LONG_BOX_RECUR = 2 * LONG_BOX_BLOCK     # ... in a recurrence 16 pixels long (48 elements: 3 vectors of 16)
 PREFETCH_ROWS = 2       # rows ahead the noise kernels touch (a cold frame costs ~0.6 ms more without)
 
 
@@ -210,21 +211,25 @@ def _pad_row(row, a, w, n, left):
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def box_rows_long(img, out, n, a, b, s, r):
-    """box_rows' output for long boxes at a cost that does not grow with n:
-    the window sums s[x] = s[x - k] + B[x + n - k] - B[x - k] (k = 2^levels
-    pixels, B the sums of k pixels from `levels` doublings) in blocks of k
-    pixels, each block one vectorised loop; the first block is q = n // k
-    B's plus the n % k pixels left (r, from the doublings' partial sums).
-    img, out, a, b as box_rows; s holds a row (3 w uint16), r 3 k."""
+    """box_rows' output for boxes longer than LONG_BOX_BLOCK at a cost that
+    does not grow with n: B the sums of k = LONG_BOX_BLOCK pixels (doublings),
+    the window sums by the recurrence s[x] = s[x - 2 k] + B[x + n - 2 k] +
+    B[x + n - k] - B[x - 2 k] - B[x - k], one vectorised loop: its distance is
+    a constant (LLVM vectorises within it) of 48 elements, a multiple of the
+    16-lane vector, so each load is forwarded whole from one earlier store (at
+    a distance of 24 the loads straddled two stores and the loop ran at a
+    quarter speed). The first 2 k sums are n // k B's plus the n % k pixels
+    left (r, from the doublings' partial sums). img, out, a, b as box_rows;
+    s holds a row (3 w uint16), r 3 LONG_BOX_RECUR."""
     m = img.shape[1]
     w = m // 3
     left = n // 2
     total = 3 * (w + n - 1)
-    levels = LONG_BOX_LEVELS
     k = LONG_BOX_BLOCK
+    d = LONG_BOX_RECUR
     q = n // k
     rest = n - q * k
-    first = min(k, w)
+    first = min(d, w)
     inv, bias = _mean_scale(n)
     flat = img.reshape(-1)
     ahead = np.uint8(0)
@@ -234,9 +239,9 @@ def box_rows_long(img, out, n, a, b, s, r):
         r[:] = 0
         cur = a
         p = 1
-        off = q * k                                    # the first window's leftover pixels start here
+        off = q * k                                    # the first windows' leftover pixels start here
         flip = False
-        for j in range(levels):                        # cur[i] = the sum of p pixels from byte i
+        for j in range(LONG_BOX_LEVELS):               # cur[i] = the sum of p pixels from byte i
             if (rest >> j) & 1:
                 part = cur[3 * off:3 * off + 3 * first]
                 for i in range(3 * first):
@@ -253,12 +258,14 @@ def box_rows_long(img, out, n, a, b, s, r):
             part = cur[3 * t * k:3 * t * k + 3 * first]
             for i in range(3 * first):
                 s0[i] += part[i]
-        if first < w:                                  # one loop, the dependence LONG_BOX_BLOCK pixels back
-            count = m - 3 * LONG_BOX_BLOCK
-            hi = cur[3 * n:3 * n + count]
-            lo = cur[:count]
+        if first < w:
+            count = m - 3 * d
+            h1 = cur[3 * n:3 * n + count]
+            h2 = cur[3 * (n + k):3 * (n + k) + count]
+            l1 = cur[3 * k:3 * k + count]
+            l0 = cur[:count]
             for i in range(count):
-                s[i + 3 * LONG_BOX_BLOCK] = s[i] + hi[i] - lo[i]
+                s[i + 3 * LONG_BOX_RECUR] = s[i] + h1[i] + h2[i] - l1[i] - l0[i]
         orow = out[y]
         for i in range(m):
             orow[i] = np.uint8(np.int32(np.float32(s[i]) * inv + bias))

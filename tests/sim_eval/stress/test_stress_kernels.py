@@ -107,13 +107,17 @@ def test_jpeg_compresses_the_frame_as_rgb(img, severity):
 
 
 def _box_kernels(img, n):
-    """Both row kernels' output for a box of n (each is exact for every n <= BOX_MAX)."""
+    """The row kernels' outputs for a box of n: box_rows (exact for every n <= BOX_MAX)
+    and, for n > LONG_BOX_BLOCK, box_rows_long."""
     h, w = img.shape[:2]
     a = np.empty(3 * (w + n - 1), np.uint16)
-    rows, long_ = np.empty_like(img), np.empty_like(img)
+    rows = np.empty_like(img)
     K.box_rows(C._rows(img), rows.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16))
+    if n <= K.LONG_BOX_BLOCK:
+        return rows, rows
+    long_ = np.empty_like(img)
     K.box_rows_long(C._rows(img), long_.reshape(h, -1), n, a, np.empty_like(a), np.empty(3 * w, np.uint16),
-                    np.empty(3 * K.LONG_BOX_BLOCK, np.uint16))
+                    np.empty(3 * K.LONG_BOX_RECUR, np.uint16))
     return rows, long_
 
 
@@ -126,7 +130,7 @@ def _reflected_box_mean(img, n):
     return np.floor(img[:, idx, :].astype(np.int64).sum(axis=2) / n + 0.5)
 
 
-@pytest.mark.parametrize("n", [2, 3, 7, 8, 9, 37, 77, 118, 255, 257])
+@pytest.mark.parametrize("n", [2, 3, 7, 8, 9, 10, 17, 37, 77, 118, 255, 257])
 def test_box_rows_is_the_reflected_box_mean(img, n):
     """The horizontal box of n pixels (motion blur) equals the rounded mean of
     the window [x - n // 2, x + (n - 1) // 2], row ends reflected (BORDER_REFLECT_101)."""
@@ -138,12 +142,12 @@ def test_box_rows_is_the_reflected_box_mean(img, n):
     assert np.abs(C.box_blur_rows(img, n).astype(int) - cv2.blur(img, (n, 1))).max() <= 1
 
 
-@pytest.mark.parametrize("w", [3, 8, 9, 12])
-def test_box_rows_long_on_rows_about_one_block(img, w):
-    """Rows not longer than the recurrence's block (the first block only) and just longer."""
+@pytest.mark.parametrize("w", [10, 16, 17, 30])
+def test_box_rows_long_on_rows_about_one_recurrence(img, w):
+    """Rows not longer than the recurrence's first 16 sums (those only) and just longer."""
     img = np.ascontiguousarray(img[:5, :w])
-    for n in (2, 5, w - 1):
-        if n >= 2:
+    for n in (9, 12, w - 1):
+        if 9 <= n < w:
             assert np.array_equal(_box_kernels(img, n)[1], _reflected_box_mean(img, n)), (w, n)
 
 
