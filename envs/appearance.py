@@ -10,6 +10,7 @@ not modelled yet."""
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -94,8 +95,9 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
         tint = (1.0, 0.95, 0.8)                                              # warm lamps
         small = cv2.merge([cv2.convertScaleAbs(light, alpha=200.0 * t) for t in tint])
         img = np.empty_like(rgb)
-        _night_kernel(np.ascontiguousarray(rgb), cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR),
-                      np.ascontiguousarray(depth, dtype=np.float32), NIGHT_SKY.astype(np.uint8), img)
+        up = cv2.resize(small, (w, h), dst=_scratch("night_light", (h, w, 3)), interpolation=cv2.INTER_LINEAR)
+        _night_kernel(np.ascontiguousarray(rgb), up, np.ascontiguousarray(depth, dtype=np.float32),
+                      NIGHT_SKY.astype(np.uint8), img)
     elif app.time_of_day == "dusk":
         g = 0.65 - 0.3 * app.darkness
         img = cv2.transform(img, np.diag([1.05 * g, 0.85 * g, 0.7 * g]).astype(np.float32))   # saturating
@@ -118,6 +120,20 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
     if app.sun_glare > 0:
         img = cv2.add(img, _glare(h, w, round(app.sun_glare, 3)))
     return img if img is not rgb else rgb.copy()
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, shape: tuple) -> np.ndarray:
+    """A uint8 work buffer of this thread, reused from call to call: a fresh
+    frame-sized temporary is new memory each time (~1000 page faults, ~1 ms
+    at 1600x900, as the allocator hands large blocks back to the system)."""
+    bufs = _SCRATCH.__dict__.setdefault("bufs", {})
+    buf = bufs.get(name)
+    if buf is None or buf.shape != shape:
+        buf = bufs[name] = np.empty(shape, np.uint8)
+    return buf
 
 
 SKY_DEPTH = 3.0e38                   # depth above this is the sky (the renderer writes inf)

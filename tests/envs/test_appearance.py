@@ -142,3 +142,12 @@ def test_night_fused_passes_are_the_numpy_and_opencv_ones(frame, darkness, phase
     want[sky] = NIGHT_SKY.astype(np.uint8)
     got = apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("night", darkness=darkness), phase_m=phase)
     assert np.array_equal(got, want)
+
+
+def test_night_frames_do_not_share_memory(frame):
+    """The night pass reuses a work buffer between calls; the frames it returns stay the caller's."""
+    a = apply_appearance(frame.rgb, frame.depth, frame.road, Appearance("night"), phase_m=0.0)
+    keep = a.copy()
+    b = apply_appearance(np.ascontiguousarray(frame.rgb[::-1]), np.ascontiguousarray(frame.depth[::-1]),
+                         np.ascontiguousarray(frame.road[::-1]), Appearance("night", darkness=1.0), phase_m=9.0)
+    assert np.array_equal(a, keep) and not np.shares_memory(a, b) and not np.array_equal(a, b)
