@@ -218,9 +218,10 @@ def box_rows_long(img, out, n, a, b, s, r):
     a constant (LLVM vectorises within it) of 48 elements, a multiple of the
     16-lane vector, so each load is forwarded whole from one earlier store (at
     a distance of 24 the loads straddled two stores and the loop ran at a
-    quarter speed). The first 2 k sums are n // k B's plus the n % k pixels
-    left (r, from the doublings' partial sums). img, out, a, b as box_rows;
-    s holds a row (3 w uint16), r 3 LONG_BOX_RECUR."""
+    quarter speed); each sum is rounded in the same loop. The first 2 k sums
+    are n // k B's plus the n % k pixels left (r, from the doublings' partial
+    sums). img, out, a, b as box_rows; s holds a row (3 w uint16), r 3
+    LONG_BOX_RECUR."""
     m = img.shape[1]
     w = m // 3
     left = n // 2
@@ -264,10 +265,13 @@ def box_rows_long(img, out, n, a, b, s, r):
             h2 = cur[3 * (n + k):3 * (n + k) + count]
             l1 = cur[3 * k:3 * k + count]
             l0 = cur[:count]
+            orest = out[y, 3 * LONG_BOX_RECUR:]
             for i in range(count):
-                s[i + 3 * LONG_BOX_RECUR] = s[i] + h1[i] + h2[i] - l1[i] - l0[i]
+                v = np.uint16(s[i] + h1[i] + h2[i] - l1[i] - l0[i])
+                s[i + 3 * LONG_BOX_RECUR] = v
+                orest[i] = np.uint8(np.int32(np.float32(v) * inv + bias))
         orow = out[y]
-        for i in range(m):
+        for i in range(3 * first):
             orow[i] = np.uint8(np.int32(np.float32(s[i]) * inv + bias))
     return ahead
 
