@@ -7,9 +7,9 @@ the seed (drawing 4M normals per 1600x900 frame would cost ~40 ms), added
 with saturating uint8 OpenCV ops, or (shot noise, low light: the noise depends
 on the value) from the value and the bank's noise index in one vectorised
 float32 pass (sim_eval.stress.kernels; low light's tone curve as a polynomial
-that rounds to it exactly, a (value, noise index) table as the fallback). The whole-frame corruptions (camera crash,
-frame lost, rolling latency) live in sim_eval.stress.apply: they need the
-frame history."""
+that rounds to it exactly, a (value, noise index) table as the fallback).
+The whole-frame corruptions (camera crash, frame lost, rolling latency) live
+in sim_eval.stress.apply: they need the frame history."""
 from __future__ import annotations
 
 import math
