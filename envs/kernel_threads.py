@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from typing import Callable
 
 MAX_THREADS = 8
@@ -45,6 +46,18 @@ def set_threads(n: int) -> None:
     if not 1 <= n <= MAX_THREADS:
         raise ValueError(f"render threads {n}: allowed 1-{MAX_THREADS}")
     _threads = n
+
+
+@contextmanager
+def limited(n: int):
+    """`set_threads(n)` for the body, the previous count after it (benchmarks
+    that measure one core's cost)."""
+    before = _threads
+    set_threads(n)
+    try:
+        yield
+    finally:
+        set_threads(before)
 
 
 def _get_pool(n: int) -> ThreadPoolExecutor:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from envs import kernel_threads
 from envs.config import from_dict
 from envs.families import make_world
 from envs.gym_env import movers_of
@@ -39,12 +40,14 @@ def _single_thread() -> None:
 
 
 def bench_render(frames: int = 200) -> dict:
-    """Frames/s of our renderer (every GT buffer) at 640x360 and 1600x900 and of
-    highway-env's own top-down rgb_array render, on one scene in one run; and
-    CPU ms per 1600x900 frame of each sensor corruption (severities 1, 3, 5)
-    and appearance mode, beside the clean render's CPU ms (before and after)."""
+    """Frames/s of our renderer (every GT buffer; `render_threads` threads, and
+    at 1600x900 also one) at 640x360 and 1600x900 and of highway-env's own
+    top-down rgb_array render, on one scene in one run; and CPU ms per
+    1600x900 frame of each sensor corruption (severities 1, 3, 5) and
+    appearance mode, beside the clean render's CPU ms (before and after), all
+    on one thread."""
     _single_thread()
-    out: dict = {"frames": frames}
+    out: dict = {"frames": frames, "render_threads": kernel_threads.threads()}
     spec = from_dict(ScenarioSpec, STANDARD_CURBSIDE)
     world = make_world(spec, render_mode="rgb_array")
     scene = world.scene
@@ -69,18 +72,9 @@ def bench_render(frames: int = 200) -> dict:
             fps = frames / (time.perf_counter() - t)
             key = f"render_fps_{w}x{h}" + ("" if reuse else "_fresh_buffers")
             out[key] = round(fps, 1)
-        if w == 1600:   # stress costs on these frames, as CPU ms next to the clean render's, in one run
-            r = Renderer(cam, reuse_buffers=True)
-            clean_ms = bench_clean_render(r, scene, states[:min(frames, 40)])
-            fs = [(f.rgb.copy(), f.depth.copy(), f.road.copy()) for f in [Renderer(cam).render(scene, ego, movers)
-                                                                          for ego, movers in states[:min(frames, 20)]]]
-            by_sev = bench_corruptions([f[0] for f in fs], severities=(1, 3, 5))
-            out["stress_cost_clock"] = "thread CPU time, OpenCV on one thread"
-            out["render_cpu_ms_1600x900"] = clean_ms
-            out.update(corrupted_summary(clean_ms, {k: v[1] for k, v in by_sev.items()}))
-            out["corruption_ms_by_severity_1600x900"] = {k: dict(zip(("1", "3", "5"), v)) for k, v in by_sev.items()}
-            out.update(appearance_summary(clean_ms, bench_appearance(fs[:10])))
-            out["render_cpu_ms_1600x900_after"] = bench_clean_render(r, scene, states[:min(frames, 40)])
+        if w == 1600:   # one thread: the frame on one core, and the stress costs beside it (CPU ms, one run)
+            with kernel_threads.limited(1):
+                _stress_costs(out, scene, states, cam, frames)
     n_td = min(frames, 100)
     for (w, h) in ((640, 360), (1600, 900)):
         world.close()
@@ -95,6 +89,26 @@ def bench_render(frames: int = 200) -> dict:
     out["faster_than_topdown"] = (out["render_fps_1600x900"] > out["topdown_fps_1600x900"]
                                   and out["render_fps_640x360"] > out["topdown_fps_640x360"])
     return out
+
+
+def _stress_costs(out: dict, scene, states, cam, frames: int) -> None:
+    """The 1600x900 frame's wall fps on one thread, then each corruption's and
+    appearance's CPU ms beside the clean render's (all on this thread)."""
+    r = Renderer(cam, reuse_buffers=True)
+    t = time.perf_counter()
+    for ego, movers in states:
+        r.render(scene, ego, movers).gt_mask
+    out["render_fps_1600x900_1_thread"] = round(len(states) / (time.perf_counter() - t), 1)
+    clean_ms = bench_clean_render(r, scene, states[:min(frames, 40)])
+    fs = [(f.rgb.copy(), f.depth.copy(), f.road.copy()) for f in [Renderer(cam).render(scene, ego, movers)
+                                                                  for ego, movers in states[:min(frames, 20)]]]
+    by_sev = bench_corruptions([f[0] for f in fs], severities=(1, 3, 5))
+    out["stress_cost_clock"] = "thread CPU time, the renderer and OpenCV on one thread"
+    out["render_cpu_ms_1600x900"] = clean_ms
+    out.update(corrupted_summary(clean_ms, {k: v[1] for k, v in by_sev.items()}))
+    out["corruption_ms_by_severity_1600x900"] = {k: dict(zip(("1", "3", "5"), v)) for k, v in by_sev.items()}
+    out.update(appearance_summary(clean_ms, bench_appearance(fs[:10])))
+    out["render_cpu_ms_1600x900_after"] = bench_clean_render(r, scene, states[:min(frames, 40)])
 
 
 def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: int | None = None,

@@ -5,6 +5,7 @@ import sys
 import cv2
 import pytest
 
+from envs import kernel_threads
 from sim_eval.cli import main
 
 EXAMPLES = "envs/scenarios/examples.yaml"
@@ -50,8 +51,10 @@ def test_cli_bad_flag_is_one_line_without_traceback():
 def test_bench_render_json(capsys):
     assert main(["bench", "render", "--frames", "5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for k in ("render_fps_640x360", "render_fps_1600x900", "topdown_fps", "env_step_ms"):
+    for k in ("render_fps_640x360", "render_fps_1600x900", "render_fps_1600x900_1_thread", "topdown_fps",
+              "env_step_ms", "render_cpu_ms_1600x900"):
         assert out[k] > 0
+    assert out["render_threads"] == kernel_threads.threads()   # restored after the one-thread part
 
 
 def test_eval_json_prints_the_summary_object(tmp_path, capsys):
