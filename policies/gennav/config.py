@@ -1,7 +1,8 @@
 """GENNAV configuration: frozen dataclasses that reject unknown keys.
 
 `GennavConfig` = `ModelConfig` (architecture and its switches) + `TrainConfig`
-+ `DataConfig` (how the training store is built: stress augmentation, off by default).
++ `DataConfig` (how the training store is built: stress augmentation and
+closed-loop approach frames, both off by default).
 Build from a plain mapping with `config_from_dict` (YAML/JSON file via
 `load_config`); unknown keys, wrong types and bad choices are `ConfigError`s
 naming the field path. Two named presets: `preset("gennav")` (the fast default
@@ -178,11 +179,42 @@ class AugmentStressConfig:
         check_range(path, "share", self.share, 0.0, 1.0)
 
 
+APPROACH_SUITES = ("core", "parking-reach", "goal-reach", "no-target-stress")   # sim_eval.suites builders
+MIN_APPROACH_DRAW = 1000   # train-only draws: far above the dev draws (0-9) and the test draws (101-103)
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """Closed-loop approach frames added to the training store
+    (sim_eval.approach_frames): `n` frames recorded while the oracle drives the
+    episodes of `suites` (draws `draw_start`, `draw_start` + 1, ...: train-only,
+    at least MIN_APPROACH_DRAW), each grounding frame kept with probability
+    `keep` (seeded by `seed` and the frame's id). They follow the open-loop
+    samples in the store; their share is n / (n + open-loop samples)."""
+
+    n: int = 8000
+    suites: tuple[str, ...] = ("core", "parking-reach")
+    draw_start: int = 5000
+    keep: float = 0.5
+    seed: int = 0
+
+    def _validate(self, path: str) -> None:
+        check_range(path, "n", self.n, 1, 10**7)
+        check_range(path, "keep", self.keep, 0.01, 1.0)
+        check_range(path, "draw_start", self.draw_start, MIN_APPROACH_DRAW, 10**8)
+        bad = [s for s in self.suites if s not in APPROACH_SUITES]
+        if bad or not self.suites:
+            raise ConfigError(f"{path}.suites" if path else "suites",
+                              f"{bad[0] if bad else '[]'!r} is not allowed; allowed: one or more of "
+                              f"{', '.join(APPROACH_SUITES)}")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """How the training store is built (the validation store stays clean)."""
 
     augment_stress: AugmentStressConfig | None = None   # off by default
+    approach: ApproachConfig | None = None              # closed-loop approach frames, off by default
 
 
 @dataclass(frozen=True)

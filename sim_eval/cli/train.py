@@ -4,6 +4,7 @@ argument parsing only; the work is in sim_eval.gennav and policies.gennav.
 
     sim-eval train --split train --n 24000 --out policies/checkpoints/gennav.pt --preset gennav
     sim-eval train --data DIR [--val-data DIR] --out PATH [--config FILE] [--resume]
+    sim-eval train --split train --n 8000 --approach-n 8000 --init-from CKPT --out PATH
     sim-eval gennav-eval --split test --n 758 --out DIR [--checkpoint NAME=PATH ...]
     sim-eval text-probe [--text-kind minilm|hf|hash] [--text-path DIR] [--json]
 """
@@ -14,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from sim_eval.cli.common import UserError
+from sim_eval.cli.common import UserError, positive_int
 from sim_eval.gennav import DEFAULT_CACHE
 
 
@@ -29,6 +30,8 @@ def _cfg(args):
         over.setdefault("train", {})["max_minutes"] = args.max_minutes
     if args.augment_stress is not None:
         over.setdefault("data", {})["augment_stress"] = {"share": args.augment_stress}
+    if args.approach_n is not None:
+        over.setdefault("data", {}).setdefault("approach", {})["n"] = args.approach_n
     return config_with_overrides(args.preset, args.config, over)
 
 
@@ -52,7 +55,9 @@ def _cmd_train(args) -> int:
     if args.threads:
         import torch
         torch.set_num_threads(args.threads)
-    if args.store:
+    if cfg.data.approach is not None:
+        tr, va = _approach_stores(args, cfg)
+    elif args.store:
         tr, va = open_stores(args.store)
     else:
         tr, va = prepare_stores(cfg, args.data, args.val_data, args.split, args.n, args.val_n, args.data_seed,
@@ -69,6 +74,20 @@ def _cmd_train(args) -> int:
     print(json.dumps({k: v for k, v in res.items() if k != "history"}) if args.json else
           f"best val msIoU {res['best_val_msIoU']:.2f} in {res['minutes']:.1f} min -> {res['out']}")
     return 0
+
+
+def _approach_stores(args, cfg):
+    """The mixed training store (open-loop samples, then closed-loop approach frames) and the val store."""
+    from sim_eval.approach_frames import prepare_approach_stores
+    if args.split is None or args.store:
+        raise UserError("--approach-n (data.approach) needs --split train --n N (the open-loop part); "
+                        "--data / --store are not allowed with it")
+    if args.split != "train":
+        raise UserError(f"--split {args.split!r}: training uses --split train")
+    if cfg.data.augment_stress is not None:
+        raise UserError("--approach-n and --augment-stress (data.approach, data.augment_stress): give one of them")
+    return prepare_approach_stores(cfg, args.n, args.val_n, args.data_seed, args.workers, args.cache,
+                                   progress=not args.quiet)
 
 
 def _add_train(sub) -> None:
@@ -89,6 +108,9 @@ def _add_train(sub) -> None:
     t.add_argument("--augment-stress", type=_share, nargs="?", const=0.7, default=None, metavar="SHARE",
                    help="stress augmentation: this share of the training samples (default 0.7) get a sensor "
                         "corruption or scene appearance (data.augment_stress; docs/results.md)")
+    t.add_argument("--approach-n", type=positive_int("--approach-n"), default=None, metavar="N",
+                   help="add N closed-loop approach frames (the oracle driving train-only suite draws) after "
+                        "the --n open-loop samples (data.approach; policies/gennav/README.md)")
     t.add_argument("--limit", type=int, default=None, help="use only the first N training samples")
     t.add_argument("--epoch-samples", type=int, default=None,
                    help="samples per epoch (a seeded random subset of the training samples)")
@@ -98,7 +120,7 @@ def _add_train(sub) -> None:
     t.add_argument("--cache", default=None, help=f"data/feature cache (default {DEFAULT_CACHE})")
     t.add_argument("--log", default=None, help="JSON-lines log (default OUT with .log.jsonl)")
     t.add_argument("--resume", action="store_true")
-    t.add_argument("--init-from", default=None, help="fine-tune: start from this checkpoint (same architecture)")
+    t.add_argument("--init-from", "--init", default=None, help="fine-tune: start from this checkpoint (same architecture)")
     t.add_argument("--no-tune", action="store_true", help="keep the existence threshold at 0.5")
     t.add_argument("--tune-only", action="store_true",
                    help="only tune the existence threshold of the checkpoint at --out on the validation data")
