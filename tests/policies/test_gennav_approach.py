@@ -1,0 +1,31 @@
+"""The GENNAV config's closed-loop approach switch (data.approach)."""
+import pytest
+
+from envs.config import ConfigError
+from policies.gennav.checkpoint import checkpoint_config, read_checkpoint
+from policies.gennav.config import APPROACH_SUITES, ApproachConfig, config_from_dict, config_to_dict, preset
+from sim_eval.suites import SUITES, TEST_DRAWS
+
+
+def test_off_by_default_and_old_checkpoints_load_unchanged():
+    assert preset("gennav").data.approach is None and preset("gennav-paper").data.approach is None
+    blob = read_checkpoint("policies/checkpoints/gennav.pt")
+    assert checkpoint_config(blob, "gennav.pt").data.approach is None
+
+
+def test_strict_fields_and_ranges():
+    cfg = config_from_dict({"data": {"approach": {"n": 10, "suites": ["parking-reach"]}}}, base="gennav")
+    assert cfg.data.approach == ApproachConfig(n=10, suites=("parking-reach",))
+    assert config_from_dict(config_to_dict(cfg)) == cfg
+    for bad, where in [({"frames": 3}, "data.approach.frames"), ({"n": 0}, "data.approach.n"),
+                       ({"keep": 0}, "data.approach.keep"), ({"suites": ["smoke"]}, "data.approach.suites"),
+                       ({"suites": []}, "data.approach.suites"), ({"draw_start": 3}, "data.approach.draw_start")]:
+        with pytest.raises(ConfigError, match=where.replace(".", r"\.")):
+            config_from_dict({"data": {"approach": bad}}, base="gennav")
+
+
+def test_suites_are_builders_and_draws_stay_clear_of_dev_and_test():
+    assert set(APPROACH_SUITES) <= set(SUITES)
+    for d in [*TEST_DRAWS, 0, 9]:
+        with pytest.raises(ConfigError):
+            ApproachConfig(draw_start=d)._validate("data.approach")
