@@ -355,6 +355,9 @@ def _builtin_entries() -> list[PolicyEntry]:
         PolicyEntry("gennav-aug", _gennav("gennav-aug"),
                     "GENNAV fine-tuned with stress augmentation (docs/results.md)", source=b,
                     reads_ground_truth=False, options=GENNAV_OPTIONS),
+        PolicyEntry("gennav-cl", _gennav("gennav-cl"),
+                    "GENNAV fine-tuned on closed-loop approach frames (policies/gennav/README.md)", source=b,
+                    reads_ground_truth=False, options=GENNAV_OPTIONS),
         PolicyEntry("mllm", _mllm, "a VLM over an OpenAI-compatible API (the paper's MLLM prompts)", source=b,
                     reads_ground_truth=False, options=None),  # MLLMConfig checks its own fields
         PolicyEntry("remote", _remote, "a policy served over WebSocket (`sim-eval serve`, protocol 1)",

@@ -1,9 +1,13 @@
-"""The GENNAV config's closed-loop approach switch (data.approach)."""
+"""The GENNAV config's closed-loop approach switch (data.approach) and the shipped gennav-cl.pt."""
+import json
+
 import pytest
 
 from envs.config import ConfigError
 from policies.gennav.checkpoint import checkpoint_config, read_checkpoint
 from policies.gennav.config import APPROACH_SUITES, ApproachConfig, config_from_dict, config_to_dict, preset
+from policies.gennav.policy import default_checkpoint
+from policies.registry import make_policy
 from sim_eval.suites import SUITES, TEST_DRAWS
 
 
@@ -29,3 +33,12 @@ def test_suites_are_builders_and_draws_stay_clear_of_dev_and_test():
     for d in [*TEST_DRAWS, 0, 9]:
         with pytest.raises(ConfigError):
             ApproachConfig(draw_start=d)._validate("data.approach")
+
+
+def test_the_shipped_approach_checkpoint_loads_by_name():
+    p = make_policy("gennav-cl")
+    assert p.name == "gennav-cl" and p.checkpoint.endswith("gennav-cl.pt")
+    assert p.cfg.data.approach == ApproachConfig(n=8000, suites=("core", "parking-reach"), draw_start=5000)
+    meta = json.loads(default_checkpoint("gennav-cl").with_suffix(".json").read_text())
+    assert meta["command"].startswith("sim-eval train ") and "--approach-n 8000" in meta["command"]
+    assert meta["mix"]["approach_share"] == 0.5
