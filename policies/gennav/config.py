@@ -154,6 +154,10 @@ class TrainConfig:
     # replaced by one of `text_variants` re-wordings from the "augment" phrasing set
     text_augment: float = 0.0
     text_variants: int = 3
+    # which epoch's weights `out` gets: the best validation msIoU (`best`) or the last
+    # validated epoch (`last`: when the validation set is not what the model is tuned for,
+    # e.g. open-loop validation of closed-loop fine-tuning)
+    keep: Literal["best", "last"] = "best"
 
     def _validate(self, path: str) -> None:
         check_range(path, "epochs", self.epochs, 1, 10000)

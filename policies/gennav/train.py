@@ -15,8 +15,9 @@
   epochs (the paper's 5/100 warm-up and x0.1 after epoch 75, scaled);
 - validation msIoU (and existence accuracy) every `val_every` epochs and at
   the end, on 160x90 masks (the polygons clipped to the road as at inference);
-  the best checkpoint is written to `out` (atomic), the last epoch's full state
-  to `out` + ".last" for `resume=True`;
+  the best checkpoint (with `keep: last`, the last validated epoch's) is
+  written to `out` (atomic), the last epoch's full state to `out` + ".last"
+  for `resume=True`;
 - text augmentation (`text_augment` > 0): each training instruction is read
   back (`parse_instruction`) and re-worded `text_variants` times with the
   "augment" phrasing set (seeded per sample); each epoch a sample uses one of
@@ -534,9 +535,10 @@ def _train_epoch(run: _Run, epoch: int, best: float, progress: bool, out: Path, 
 
 def _validate_and_keep_best(run: _Run, val_store: Store, feats_va: dict | None, rec: dict, best: float, out: Path,
                             meta: dict | None) -> float:
-    """Validate into `rec`; write the checkpoint to `out` if it beats `best`; returns the new best."""
+    """Validate into `rec`; write the checkpoint to `out` if it beats `best` (or always, with
+    `train.keep` "last"); returns the new best (the saved epoch's msIoU with "last")."""
     rec["val"] = v = validate(run.model, run.cfg, val_store, run.texts.val, run.texts.val_idx, feats_va)
-    if v["msIoU"] <= best:
+    if v["msIoU"] <= best and run.cfg.train.keep == "best":
         return best
     save_checkpoint(out, run.model, run.cfg, {**(meta or {}), "epoch": rec["epoch"], "val": v,
                                               "train_minutes": rec["minutes"], "n_train": run.n_train})

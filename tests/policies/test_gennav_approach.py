@@ -3,10 +3,12 @@ import json
 
 import pytest
 
+import policies.gennav.train as T
 from envs.config import ConfigError
-from policies.gennav.checkpoint import checkpoint_config, read_checkpoint
+from policies.gennav.checkpoint import checkpoint_config, load_checkpoint, read_checkpoint
 from policies.gennav.config import APPROACH_SUITES, ApproachConfig, config_from_dict, config_to_dict, preset
 from policies.gennav.policy import default_checkpoint
+from policies.gennav.testing import synthetic_store, tiny_config
 from policies.registry import make_policy
 from sim_eval.suites import SUITES, TEST_DRAWS
 
@@ -42,3 +44,17 @@ def test_the_shipped_approach_checkpoint_loads_by_name():
     meta = json.loads(default_checkpoint("gennav-cl").with_suffix(".json").read_text())
     assert meta["command"].startswith("sim-eval train ") and "--approach-n 8000" in meta["command"]
     assert meta["mix"]["approach_share"] == 0.5
+
+
+@pytest.mark.parametrize("keep, epoch", [("best", 1), ("last", 3)])
+def test_keep_last_writes_the_last_validated_epoch(keep, epoch, tmp_path, monkeypatch):
+    tr, va = synthetic_store(tmp_path / "train", 8, tiny_config()), synthetic_store(tmp_path / "val", 4, tiny_config(),
+                                                                                     seed=1)
+    scores = iter([50.0, 40.0, 30.0])      # validation gets worse every epoch
+    monkeypatch.setattr(T, "validate", lambda *a, **k: {"msIoU": next(scores), "accuracy": 50.0})
+    r = T.train(tiny_config(train={"epochs": 3, "val_every": 1, "keep": keep}), tr, va, tmp_path / "m.pt",
+                progress=False)
+    _, _, meta = load_checkpoint(tmp_path / "m.pt")
+    assert meta["epoch"] == epoch and r["best_val_msIoU"] == {1: 50.0, 3: 30.0}[epoch]
+    with pytest.raises(ConfigError, match=r"train\.keep"):
+        config_from_dict({"train": {"keep": "first"}}, base="gennav")
