@@ -311,7 +311,9 @@ class Renderer:
         setup = raster_bands.setup_faces(verts, fptr, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
                                          W, H, bbox)
         rgb, depth, road, instance = self._outputs()
-        k = kernel_threads.chunks()             # pieces of interleaved bands, each with its own pixel counts
+        # pieces of interleaved bands, each with its own pixel counts; a frame without RGB (the GT a
+        # scorer or the oracle reads, on a few rows) is too little work to split
+        k = kernel_threads.chunks() if needs.rgb else 1
         amodals = [amodal] + [np.zeros_like(amodal) for _ in range(k - 1)]
         countss = [np.zeros(MOVER_INSTANCE_BASE + len(movers) + 1, np.int64) for _ in range(k)]
 
