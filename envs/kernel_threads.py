@@ -32,6 +32,7 @@ def _default() -> int:
 _threads = _default()
 _pool: ThreadPoolExecutor | None = None
 _pool_pid: int | None = None
+_pool_size = 0
 
 
 def threads() -> int:
@@ -61,10 +62,10 @@ def limited(n: int):
 
 
 def _get_pool(n: int) -> ThreadPoolExecutor:
-    global _pool, _pool_pid
-    if _pool is None or _pool_pid != os.getpid() or _pool._max_workers < n - 1:
+    global _pool, _pool_pid, _pool_size
+    if _pool is None or _pool_pid != os.getpid() or _pool_size < n - 1:
         _pool = ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="sim-eval-render")
-        _pool_pid = os.getpid()
+        _pool_pid, _pool_size = os.getpid(), n - 1
     return _pool
 
 

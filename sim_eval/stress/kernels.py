@@ -156,18 +156,7 @@ def box_rows(img, out, n, a, b, acc):
     ahead = np.uint8(0)
     for y in range(img.shape[0]):
         ahead |= _touch(flat, (y + PREFETCH_ROWS) * m, m)
-        row = img[y]
-        body = a[3 * left:3 * left + m]
-        for i in range(m):
-            body[i] = row[i]
-        for j in range(left):                              # x = j - left < 0 reflects to left - j
-            x = min(left - j, w - 1)
-            for c in range(3):
-                a[3 * j + c] = row[3 * x + c]
-        for j in range(left + w, w + n - 1):               # x = j - left >= w reflects to 2 (w - 1) - x
-            x = max(2 * (w - 1) - (j - left), 0)
-            for c in range(3):
-                a[3 * j + c] = row[3 * x + c]
+        _pad_row(img[y], a, w, n, left)
         p, off, rest, flip, first = 1, 0, n, False, True
         while True:                                        # cur[i] = the sum of p pixels from byte i
             cur = b if flip else a
