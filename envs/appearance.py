@@ -91,9 +91,7 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
         sky = cv2.compare(depth, SKY_DEPTH, cv2.CMP_GT)                      # 255 where depth is infinite
     if app.time_of_day == "night":
         step = 4
-        light = np.minimum(_small_light(depth, fov_deg, app.darkness, phase_m, step), 1.2)
-        tint = (1.0, 0.95, 0.8)                                              # warm lamps
-        small = cv2.merge([cv2.convertScaleAbs(light, alpha=200.0 * t) for t in tint])
+        small = _small_light_bytes(depth, fov_deg, app.darkness, phase_m, step)
         img = np.empty_like(rgb)
         up = cv2.resize(small, (w, h), dst=_scratch("night_light", (h, w, 3)), interpolation=cv2.INTER_LINEAR)
         _night_kernel(np.ascontiguousarray(rgb), up, np.ascontiguousarray(depth, dtype=np.float32),
@@ -243,22 +241,44 @@ def _head_columns(w: int, h: int, fov_deg: float, step: int) -> np.ndarray:
     return (1.1 * np.exp(-(xn / 0.3) ** 2)).astype(np.float32)
 
 
-def _small_light(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
-    """The night light map at 1/step resolution (see light_map). A point is lit
-    by its nearest lamp only (the next is 12.5 m further: < 2e-4 of it). Two
-    numba passes around numpy's exp (the float32 operations in numpy's order,
-    so the map is the all-numpy one's bit for bit, without its temporaries)."""
+def _light_args(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int):
+    """The light map's inputs at 1/step resolution: the depth (a contiguous copy:
+    the strided view kept both passes scalar, 0.8 of their 0.9 ms), the ambient
+    level and exp of the ambient's and the nearest lamp's arguments, the headlights."""
     h, w = depth.shape
-    zs = _small(depth, step)
+    zs = np.ascontiguousarray(_small(depth, step))
     xn, yn = _rays(w, h, fov_deg, step)
     xn, yn = xn[0, :zs.shape[1]], yn[:zs.shape[0], 0]
     amb_arg, lamp_arg, head = (np.empty(zs.shape, np.float32) for _ in range(3))
     first = -((phase_m % LAMP_SPACING_M))
     _light_terms(zs, xn, yn, _head_columns(w, h, fov_deg, step)[0, :zs.shape[1]], np.float32(first), amb_arg,
                  lamp_arg, head)
-    light = np.empty(zs.shape, np.float32)
-    _light_sum(zs, np.float32(0.16 - 0.11 * darkness), np.exp(amb_arg), np.exp(lamp_arg), head, light)
+    return zs, np.float32(0.16 - 0.11 * darkness), np.exp(amb_arg), np.exp(lamp_arg), head
+
+
+def _small_light(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
+    """The night light map at 1/step resolution (see light_map). A point is lit
+    by its nearest lamp only (the next is 12.5 m further: < 2e-4 of it). Two
+    numba passes around numpy's exp (the float32 operations in numpy's order,
+    so the map is the all-numpy one's bit for bit, without its temporaries)."""
+    args = _light_args(depth, fov_deg, darkness, phase_m, step)
+    light = np.empty(args[0].shape, np.float32)
+    _light_sum(*args, light)
     return light
+
+
+NIGHT_TINT = np.array([200.0 * t for t in (1.0, 0.95, 0.8)], np.float32)   # warm lamps; 200: light 1 = grey 200
+
+
+def _small_light_bytes(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float, step: int) -> np.ndarray:
+    """(h/step, w/step, 3) uint8: the light map capped at 1.2, x 200 x the tint
+    per channel, rounded half to even and saturated: what
+    `cv2.merge([cv2.convertScaleAbs(min(light, 1.2), alpha=200 t)])` gives, byte
+    for byte, in the sum's pass (planes, then merged: interleaved byte stores kept it scalar)."""
+    args = _light_args(depth, fov_deg, darkness, phase_m, step)
+    planes = np.empty((3,) + args[0].shape, np.uint8)
+    _light_sum_bytes(*args, NIGHT_TINT, planes)
+    return cv2.merge([planes[0], planes[1], planes[2]])
 
 
 @njit(cache=True, nogil=True)
@@ -291,6 +311,23 @@ def _light_sum(zs, amb, amb_exp, lamp_exp, head, out):
         for j in range(zs.shape[1]):
             v = amb * amb_exp[i, j] + head[i, j] + np.float32(0.95) * min(lamp_exp[i, j], one)
             out[i, j] = v if np.isfinite(zs[i, j]) else np.float32(0.0)
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _light_sum_bytes(zs, amb, amb_exp, lamp_exp, head, tint, out):
+    """_light_sum's value v, then min(v, 1.2) x tint[c] rounded half to even and
+    saturated into out[c] (convertScaleAbs' arithmetic: float32 product, cvRound)."""
+    one = np.float32(1.0)
+    cap = np.float32(1.2)
+    top = np.float32(255.0)
+    t0, t1, t2 = tint[0], tint[1], tint[2]
+    for i in range(zs.shape[0]):
+        for j in range(zs.shape[1]):
+            v = amb * amb_exp[i, j] + head[i, j] + np.float32(0.95) * min(lamp_exp[i, j], one)
+            v = min(v if np.isfinite(zs[i, j]) else np.float32(0.0), cap)
+            out[0, i, j] = np.uint8(np.int32(min(np.rint(abs(v * t0)), top)))
+            out[1, i, j] = np.uint8(np.int32(min(np.rint(abs(v * t1)), top)))
+            out[2, i, j] = np.uint8(np.int32(min(np.rint(abs(v * t2)), top)))
 
 
 def _streaks(h: int, w: int, rain: float, seed: int) -> np.ndarray:
