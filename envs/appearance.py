@@ -10,7 +10,6 @@ not modelled yet."""
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -81,7 +80,8 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
     """The frame under `app` (rgb is not modified; depth/road only read).
     Saturating uint8 OpenCV ops and one fused pass for fog; the dusk sky
     (infinite depth) as a uint8 mask; the night light map at 1/4 resolution,
-    its product with the frame and the night sky in one fused pass."""
+    its upscale (OpenCV's INTER_LINEAR, bit for bit), product with the frame
+    and the night sky in one fused pass."""
     if app.is_clear_day:
         return rgb.copy()
     h, w = depth.shape
@@ -92,10 +92,13 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
     if app.time_of_day == "night":
         step = 4
         small = _small_light_bytes(depth, fov_deg, app.darkness, phase_m, step)
-        img = np.empty_like(rgb)
-        up = cv2.resize(small, (w, h), dst=_scratch("night_light", (h, w, 3)), interpolation=cv2.INTER_LINEAR)
-        _night_kernel(np.ascontiguousarray(rgb), up, np.ascontiguousarray(depth, dtype=np.float32),
-                      NIGHT_SKY.astype(np.uint8), img)
+        if small.shape[0] * step == h and small.shape[1] * step == w and (3 * w) % 64 == 0:
+            img = np.empty_like(rgb)
+            _night_kernel(np.ascontiguousarray(rgb), small, np.ascontiguousarray(depth, dtype=np.float32),
+                          NIGHT_SKY.astype(np.uint8), img)
+        else:   # not an exact 4x upscale, or rows OpenCV ends in scalar code (other rounding): OpenCV itself
+            img = cv2.multiply(rgb, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
+            img[depth > SKY_DEPTH] = NIGHT_SKY.astype(np.uint8)
     elif app.time_of_day == "dusk":
         g = 0.65 - 0.3 * app.darkness
         img = cv2.transform(img, np.diag([1.05 * g, 0.85 * g, 0.7 * g]).astype(np.float32))   # saturating
@@ -118,20 +121,6 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
     if app.sun_glare > 0:
         img = cv2.add(img, _glare(h, w, round(app.sun_glare, 3)))
     return img if img is not rgb else rgb.copy()
-
-
-_SCRATCH = threading.local()
-
-
-def _scratch(name: str, shape: tuple) -> np.ndarray:
-    """A uint8 work buffer of this thread, reused from call to call: a fresh
-    frame-sized temporary is new memory each time (~1000 page faults, ~1 ms
-    at 1600x900, as the allocator hands large blocks back to the system)."""
-    bufs = _SCRATCH.__dict__.setdefault("bufs", {})
-    buf = bufs.get(name)
-    if buf is None or buf.shape != shape:
-        buf = bufs[name] = np.empty(shape, np.uint8)
-    return buf
 
 
 SKY_DEPTH = 3.0e38                   # depth above this is the sky (the renderer writes inf)
@@ -174,17 +163,58 @@ def _fog_kernel(img, depth, table, terms, out):
                 orow[3 * x + c] = (v + 1 + (v >> 8)) >> 8      # v / 255 for v < 65536
 
 
-@njit(cache=True, nogil=True)
-def _night_kernel(img, light, depth, sky, out):
-    """out = img x light / 200 (cv2.multiply's arithmetic: (img / 200) x light in
-    float32, rounded half to even, saturated), the sky colour where the depth
-    is infinite: the multiply, the sky mask and its copy in one pass. A row
-    all sky is filled, a row without sky only multiplied; only rows with both
-    test the sky by chunks of SKY_CHUNK pixels, then (mixed chunks) per pixel:
-    a per-pixel branch over the frame cost ~1 ms."""
-    h, w = depth.shape
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _hrow(srow, hb):
+    """cv2.resize's INTER_LINEAR horizontal pass for an exact 4x upscale of one
+    uint8 row (H, 3): its fixed-point sums / 256 (the taps 768/1280, 256/1792,
+    1792/256, 1280/768 of 2048 by x % 4; the edges clamped to the end pixel x 2048)."""
+    sw = srow.shape[0]
+    for c in range(3):
+        v = np.float32(8.0) * np.float32(srow[0, c])
+        hb[c] = v
+        hb[3 + c] = v
+        v = np.float32(8.0) * np.float32(srow[sw - 1, c])
+        hb[3 * (4 * sw - 2) + c] = v
+        hb[3 * (4 * sw - 1) + c] = v
+    for m in range(1, sw):                     # x = 4m - 2 .. 4m + 1 lie between source pixels m - 1 and m
+        for c in range(3):
+            a = np.float32(srow[m - 1, c])
+            b = np.float32(srow[m, c])
+            hb[3 * (4 * m - 2) + c] = np.float32(7.0) * a + b
+            hb[3 * (4 * m - 1) + c] = np.float32(5.0) * a + np.float32(3.0) * b
+            hb[3 * (4 * m) + c] = np.float32(3.0) * a + np.float32(5.0) * b
+            hb[3 * (4 * m + 1) + c] = a + np.float32(7.0) * b
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy", inline="always")
+def _lit(ir, h0, h1, k0, k1, orow, lo, hi):
+    """orow[lo:hi] = ir x light / 200 (cv2.multiply's arithmetic: (img / 200) x
+    light in float32, rounded half to even, saturated), light the vertical pass
+    of cv2.resize's INTER_LINEAR on the rows' horizontal sums h0, h1: its SIMD
+    path ((a >> 4) b >> 16 per row, summed, (+ 2) >> 2) with every tap a
+    multiple of 256, so in float32 exactly: floor(h k / 16), k = tap / 256."""
     scale = np.float32(1.0 / 200.0)
     top = np.float32(255.0)
+    for i in range(lo, hi):
+        light = np.floor((np.floor(h0[i] * k0) + np.floor(h1[i] * k1) + np.float32(2.0)) * np.float32(0.25))
+        orow[i] = np.uint8(np.int32(min(np.rint((np.float32(ir[i]) * scale) * light), top)))
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _night_kernel(img, small, depth, sky, out):
+    """out = img x (small scaled up 4x by cv2.resize INTER_LINEAR) / 200 as
+    cv2.multiply gives it, the sky colour where the depth is infinite: the
+    upscale, multiply, sky mask and its copy in one pass, without the
+    full-size light map (written and read again: 1.2 ms of resize at 1600x900).
+    The upscale is OpenCV's fixed-point arithmetic (_hrow, _lit), each source
+    row's horizontal sums kept for the output rows that use it. The sky is
+    counted per chunk of SKY_CHUNK pixels: a chunk all sky is filled, one
+    without only lit, a mixed one lit then the sky set per pixel (a per-pixel
+    branch over the frame cost ~1 ms)."""
+    h, w = depth.shape
+    sh = small.shape[0]
+    hb = np.empty((2, 3 * w), np.float32)
+    tag = np.full(2, -1, np.int64)
     for y in range(h):
         dr = depth[y]
         n = 0
@@ -196,10 +226,21 @@ def _night_kernel(img, light, depth, sky, out):
                 for c in range(3):
                     orow[3 * x + c] = sky[c]
             continue
+        q, r = y // 4, y % 4                           # output y lies between source rows sy, sy + 1 (clamped)
+        sy = q - 1 if r < 2 else q
+        s0 = min(max(sy, 0), sh - 1)
+        s1 = min(max(sy + 1, 0), sh - 1)
+        if tag[s0 & 1] != s0:
+            _hrow(small[s0], hb[s0 & 1])
+            tag[s0 & 1] = s0
+        if tag[s1 & 1] != s1:
+            _hrow(small[s1], hb[s1 & 1])
+            tag[s1 & 1] = s1
+        k0 = np.float32((3.0, 1.0, 7.0, 5.0)[r] / 16.0)   # the taps 768, 256, 1792, 1280 / 256, / 16
+        k1 = np.float32(0.5) - k0
+        h0, h1 = hb[s0 & 1], hb[s1 & 1]
         ir = img[y].reshape(-1)
-        lr = light[y].reshape(-1)
-        for i in range(3 * w):
-            orow[i] = np.uint8(min(np.rint((np.float32(ir[i]) * scale) * np.float32(lr[i])), top))
+        _lit(ir, h0, h1, k0, k1, orow, 0, 3 * w)
         if n == 0:
             continue
         for x0 in range(0, w, SKY_CHUNK):              # the sky in runs: chunks all sky or none are common

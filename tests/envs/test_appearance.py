@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from envs.appearance import (LAMP_LATERAL_M, LAMP_SPACING_M, NIGHT_SKY, SKY_DEPTH, Appearance, _small_light,
+from envs.appearance import (LAMP_LATERAL_M, LAMP_SPACING_M, NIGHT_SKY, SKY_DEPTH, Appearance, _night_kernel,
+                             _small_light, _small_light_bytes,
                              apply_appearance, light_map)
 from envs.config import ConfigError, from_dict
 from envs.families import get_family
@@ -151,3 +152,44 @@ def test_night_frames_do_not_share_memory(frame):
     b = apply_appearance(np.ascontiguousarray(frame.rgb[::-1]), np.ascontiguousarray(frame.depth[::-1]),
                          np.ascontiguousarray(frame.road[::-1]), Appearance("night", darkness=1.0), phase_m=9.0)
     assert np.array_equal(a, keep) and not np.shares_memory(a, b) and not np.array_equal(a, b)
+
+
+def _reference_night(rgb, small, depth):
+    """Night's frame from its 1/4 light bytes the plain OpenCV way: resize, multiply, sky copied in."""
+    h, w = depth.shape
+    want = cv2.multiply(rgb, cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR), scale=1.0 / 200.0)
+    want[depth > SKY_DEPTH] = NIGHT_SKY.astype(np.uint8)
+    return want
+
+
+@pytest.mark.parametrize("h, w", [(900, 1600), (360, 640), (64, 64)])
+def test_night_fused_upscale_is_opencv_resize_bit_for_bit(h, w):
+    """The one-pass kernel (OpenCV's INTER_LINEAR 4x upscale in float32, the
+    multiply, the sky) against the OpenCV ops, on random light bytes and frames
+    (every value pair) with sky runs, scattered sky pixels and all-sky rows."""
+    rng = np.random.default_rng(h + w)
+    small = rng.integers(0, 256, (h // 4, w // 4, 3), dtype=np.uint8)
+    small[:, :3] = 255                               # saturated light and the edges' clamped taps
+    small[-2:] = 0
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = rng.uniform(1.0, 300.0, (h, w)).astype(np.float32)
+    depth[: h // 8] = np.inf                         # rows all sky
+    depth[h // 8: h // 3, : w // 2] = np.inf         # rows part sky in one run
+    depth[rng.random((h, w)) < 0.02] = np.inf        # and single pixels
+    got = np.empty_like(rgb)
+    _night_kernel(rgb, small, depth, NIGHT_SKY.astype(np.uint8), got)
+    assert np.array_equal(got, _reference_night(rgb, small, depth))
+
+
+@pytest.mark.parametrize("h, w", [(360, 640), (362, 642), (100, 1000)])
+def test_night_light_bytes_and_frame_are_the_opencv_ones(frame, h, w):
+    """The light bytes are cv2.convertScaleAbs of the capped, tinted map; the
+    frame (fused pass, or OpenCV's ops where the size is no exact 4x or its rows
+    end in OpenCV's scalar code) is the OpenCV ops' at every size."""
+    depth = cv2.resize(frame.depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_NEAREST)
+    light = _numpy_small_light(depth, 64.0, 0.5, 3.0)
+    small = cv2.merge([cv2.convertScaleAbs(np.minimum(light, 1.2), alpha=200.0 * t) for t in (1.0, 0.95, 0.8)])
+    assert np.array_equal(_small_light_bytes(depth, 64.0, 0.5, 3.0, 4), small)
+    got = apply_appearance(rgb, depth, None, Appearance("night"), phase_m=3.0)
+    assert np.array_equal(got, _reference_night(rgb, small, depth))
