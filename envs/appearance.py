@@ -116,7 +116,7 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
             else (30, 32, 38)
         out = np.empty_like(img)
         _fog_kernel(np.ascontiguousarray(img), np.ascontiguousarray(depth, dtype=np.float32),
-                    _fog_table(round(app.fog, 4)), _fog_colour_terms(col), out)
+                    _fog_table(round(app.fog, 4)), *_fog_colour_rows(col, w), out)
         img = out
     if app.sun_glare > 0:
         img = cv2.add(img, _glare(h, w, round(app.sun_glare, 3)))
@@ -141,26 +141,35 @@ def _fog_table(fog: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _fog_colour_terms(col: tuple) -> np.ndarray:
-    """(3, 256): col (255 - t) + 127 per channel and transmission t."""
-    t = np.arange(256)
-    return np.array([c * (255 - t) + 127 for c in col], np.int32)
+def _fog_colour_rows(col: tuple, w: int) -> tuple:
+    """A row's per-byte fog colour terms, float32 (3 w,): 255 col + 127 and col."""
+    return (np.tile(np.array([255 * c + 127 for c in col], np.float32), w), np.tile(np.array(col, np.float32), w))
 
 
-@njit(cache=True, nogil=True)
-def _fog_kernel(img, depth, table, terms, out):
-    """out = (img t + col (255 - t)) / 255, t from the depth's table entry (one integer pass)."""
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _fog_kernel(img, depth, table, colk, colc, out):
+    """out = (img t + col (255 - t) + 127) // 255, t from the depth's table entry:
+    per row, t for each pixel (a table lookup, scalar) into a row buffer, then
+    one vectorised float32 pass, exact (every value is an integer < 2^24;
+    floor((v + 1/2) / 255) is v // 255, checked on every byte triple). The
+    integer version ran in 64-bit lanes (numba's integer typing): 1.35x slower."""
     h, w = depth.shape
     lim = np.float32((table.shape[0] - 1) / 16.0)           # 1 / FOG_TABLE_STEP entries per metre
+    inv = np.float32(1.0 / 255.0)
+    trow = np.empty(3 * w, np.float32)
     for y in range(h):
         dr = depth[y]
+        for x in range(w):
+            t = np.float32(table[int(min(dr[x], lim) * np.float32(16.0))])
+            trow[3 * x] = t
+            trow[3 * x + 1] = t
+            trow[3 * x + 2] = t
         ir = img[y].reshape(-1)
         orow = out[y].reshape(-1)
-        for x in range(w):
-            t = np.int32(table[int(min(dr[x], lim) * np.float32(16.0))])
-            for c in range(3):
-                v = np.int32(ir[3 * x + c]) * t + terms[c, t]
-                orow[3 * x + c] = (v + 1 + (v >> 8)) >> 8      # v / 255 for v < 65536
+        for i in range(3 * w):
+            t = trow[i]
+            v = np.float32(ir[i]) * t + colk[i] - colc[i] * t
+            orow[i] = np.uint8(np.int32(np.floor((v + np.float32(0.5)) * inv)))
 
 
 @njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")

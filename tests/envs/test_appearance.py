@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from envs.appearance import (LAMP_LATERAL_M, LAMP_SPACING_M, NIGHT_SKY, SKY_DEPTH, Appearance, _night_kernel,
-                             _small_light, _small_light_bytes,
+                             _fog_colour_rows, _fog_kernel, _fog_table, _small_light, _small_light_bytes,
                              apply_appearance, light_map)
 from envs.config import ConfigError, from_dict
 from envs.families import get_family
@@ -193,3 +193,28 @@ def test_night_light_bytes_and_frame_are_the_opencv_ones(frame, h, w):
     assert np.array_equal(_small_light_bytes(depth, 64.0, 0.5, 3.0, 4), small)
     got = apply_appearance(rgb, depth, None, Appearance("night"), phase_m=3.0)
     assert np.array_equal(got, _reference_night(rgb, small, depth))
+
+
+@pytest.mark.parametrize("col", [(205, 208, 212), (120, 110, 105), (30, 32, 38), (0, 255, 1)])
+def test_fog_kernel_is_the_integer_blend_on_every_value_pair(col):
+    """The float32 fog pass is (img t + col (255 - t) + 127) // 255 for every
+    byte value and transmission t (a table mapping depth y / 16 m to t = y)."""
+    table = np.zeros(_fog_table(0.5).shape, np.uint8)
+    table[:256] = np.arange(256)
+    depth = np.repeat(((np.arange(256) + 0.5) / 16).astype(np.float32)[:, None], 256, axis=1)
+    img = np.repeat(np.repeat(np.arange(256, dtype=np.uint8)[None, :, None], 256, axis=0), 3, axis=2)
+    got = np.empty_like(img)
+    _fog_kernel(img, depth, table, *_fog_colour_rows(col, 256), got)
+    t = np.arange(256)[:, None, None]
+    want = (img.astype(np.int64) * t + np.array(col) * (255 - t) + 127) // 255
+    assert np.array_equal(got, want)
+
+
+def test_fog_frame_is_the_table_blend(frame):
+    """apply_appearance's fog: each pixel blended by its depth's table transmission."""
+    got = apply_appearance(frame.rgb, frame.depth, frame.road, Appearance(fog=0.6))
+    table = _fog_table(0.6)
+    idx = (np.minimum(frame.depth, np.float32((table.shape[0] - 1) / 16.0)) * np.float32(16.0)).astype(np.int64)
+    t = table[idx].astype(np.int64)[..., None]
+    want = (frame.rgb.astype(np.int64) * t + np.array((205, 208, 212)) * (255 - t) + 127) // 255
+    assert np.array_equal(got, want)
