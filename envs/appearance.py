@@ -106,11 +106,13 @@ def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None
     if app.rain > 0:
         r = app.rain
         img = cv2.transform(img, _rain_matrix(round(r, 4)))                  # darker, washed out (saturating)
+        streaks = _streaks(h, w, r, seed)
         if road is not None:                                                 # wet road: a sheen of the sky
-            v = round(60.0 * r * (1.0 if app.time_of_day == "day" else 0.3))
-            img = cv2.add(img, (v, v, v, 0), mask=np.ascontiguousarray(road).view(np.uint8), dst=img)
-        v = round(45.0 * r)
-        img = cv2.add(img, (v, v, v, 0), mask=_streaks(h, w, r, seed), dst=img)
+            wet = np.ascontiguousarray(road).view(np.uint8)
+            v_road = round(60.0 * r * (1.0 if app.time_of_day == "day" else 0.3))
+        else:
+            wet, v_road = streaks, 0
+        _rain_adds(img, wet, streaks, v_road, round(45.0 * r))               # the streaks: brighter lines
     if app.fog > 0:
         col = (205, 208, 212) if app.time_of_day == "day" else (120, 110, 105) if app.time_of_day == "dusk" \
             else (30, 32, 38)
@@ -263,6 +265,31 @@ def _night_kernel(img, small, depth, sky, out):
                 if k == x1 - x0 or dr[x] > SKY_DEPTH_F32:
                     for c in range(3):
                         orow[3 * x + c] = sky[c]
+
+
+@njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _rain_adds(img, road, streaks, v_road, v_streak):
+    """In place: img + v_road where road, + v_streak where streaks (masks, non-zero
+    = set), saturated: the two masked cv2.add's in one pass (adds of
+    non-negative values saturate the same once or twice). Per row, each
+    pixel's sum into a row buffer, then a vectorised float32 pass (exact:
+    small integers)."""
+    h, w = road.shape
+    add = np.empty(3 * w, np.float32)
+    a_road = np.float32(v_road)
+    a_streak = np.float32(v_streak)
+    top = np.float32(255.0)
+    for y in range(h):
+        rr = road[y]
+        sr = streaks[y]
+        for x in range(w):
+            a = a_road * np.float32(rr[x] != 0) + a_streak * np.float32(sr[x] != 0)
+            add[3 * x] = a
+            add[3 * x + 1] = a
+            add[3 * x + 2] = a
+        row = img[y].reshape(-1)
+        for i in range(3 * w):
+            row[i] = np.uint8(np.int32(min(np.float32(row[i]) + add[i], top)))
 
 
 @lru_cache(maxsize=8)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from envs.appearance import (LAMP_LATERAL_M, LAMP_SPACING_M, NIGHT_SKY, SKY_DEPTH, Appearance, _night_kernel,
-                             _fog_colour_rows, _fog_kernel, _fog_table, _small_light, _small_light_bytes,
+                             _fog_colour_rows, _fog_kernel, _fog_table, _rain_matrix, _small_light,
+                             _small_light_bytes, _streaks,
                              apply_appearance, light_map)
 from envs.config import ConfigError, from_dict
 from envs.families import get_family
@@ -217,4 +218,22 @@ def test_fog_frame_is_the_table_blend(frame):
     idx = (np.minimum(frame.depth, np.float32((table.shape[0] - 1) / 16.0)) * np.float32(16.0)).astype(np.int64)
     t = table[idx].astype(np.int64)[..., None]
     want = (frame.rgb.astype(np.int64) * t + np.array((205, 208, 212)) * (255 - t) + 127) // 255
+    assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("time_of_day, rain, with_road", [("day", 0.6, True), ("day", 1.0, False), ("dusk", 0.3, True)])
+def test_rain_is_the_opencv_masked_adds(frame, time_of_day, rain, with_road):
+    """Rain's fused adds are the two masked saturating cv2.add's (wet road, then streaks)."""
+    road = frame.road if with_road else None
+    got = apply_appearance(frame.rgb, frame.depth, road, Appearance(time_of_day, rain=rain), seed=5)
+    h, w = frame.depth.shape
+    want = frame.rgb
+    if time_of_day == "dusk":
+        want = apply_appearance(frame.rgb, frame.depth, road, Appearance("dusk"))
+    want = cv2.transform(want, _rain_matrix(round(rain, 4)))
+    if with_road:
+        v = round(60.0 * rain * (1.0 if time_of_day == "day" else 0.3))
+        want = cv2.add(want, (v, v, v, 0), mask=frame.road.view(np.uint8), dst=want)
+    v = round(45.0 * rain)
+    want = cv2.add(want, (v, v, v, 0), mask=_streaks(h, w, rain, 5), dst=want)
     assert np.array_equal(got, want)
