@@ -78,7 +78,8 @@ def light_map(depth: np.ndarray, fov_deg: float, darkness: float, phase_m: float
 def apply_appearance(rgb: np.ndarray, depth: np.ndarray, road: np.ndarray | None, app: Appearance,
                      fov_deg: float = 64.0, seed: int = 0, phase_m: float = 0.0) -> np.ndarray:
     """The frame under `app` (rgb is not modified; depth/road only read).
-    Saturating uint8 OpenCV ops and one fused pass for fog; the dusk sky
+    Saturating uint8 OpenCV ops, one fused pass for fog and one for rain's
+    masked adds; the dusk sky
     (infinite depth) as a uint8 mask; the night light map at 1/4 resolution,
     its upscale (OpenCV's INTER_LINEAR, bit for bit), product with the frame
     and the night sky in one fused pass."""
