@@ -112,29 +112,32 @@ def _stress_costs(out: dict, scene, states, cam, frames: int) -> None:
 
 
 def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: int | None = None,
-               checkpoint: str | None = None, warmup: bool = True) -> dict:
+               checkpoint: str | None = None, warmup: bool = True, native_view: bool = False) -> dict:
     """Closed-loop throughput of each policy on a suite, in one run, and where
     the time goes: per-phase milliseconds and shares of the episode wall time
     (sim, render, policy, control, scoring, io). A warm-up episode per policy
-    (JIT and first calls) is not counted."""
+    (JIT and first calls) is not counted. `native_view`: the policy's frame
+    rendered at its resolution (`--policy-view native`)."""
     import tempfile
 
     from policies.registry import make_policy
-    from sim_eval.closed_loop import run_episode
+    from sim_eval.closed_loop import LoopConfig, run_episode
     from sim_eval.run import load_episodes, run_suite
     from sim_eval.runlog import read_rows
     from sim_eval.suites import suite_path
     if isinstance(policies, str):
         policies = (policies,)
     specs = load_episodes(suite_path(suite), episodes)
-    out: dict = {"suite": suite, "episodes": len(specs), "policies": {}}
+    cfg = LoopConfig(render_at_policy_resolution=native_view)
+    out: dict = {"suite": suite, "episodes": len(specs), "policy_view": "native" if native_view else "resized",
+                 "policies": {}}
     for name in policies:
         policy = make_policy(name, checkpoint=checkpoint if name not in ("oracle",) else None)
         if warmup and specs:
-            run_episode(specs[0], policy)
+            run_episode(specs[0], policy, cfg)
         with tempfile.TemporaryDirectory() as d:
             t = time.perf_counter()
-            s = run_suite(specs, policy, d, quiet=True)
+            s = run_suite(specs, policy, d, cfg=cfg, quiet=True)
             wall = time.perf_counter() - t
             rows, _ = read_rows(Path(d) / "results.jsonl")
         out["policies"][name] = {
@@ -149,7 +152,7 @@ def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: in
 
 def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,
                        checkpoint: str | None = None, workers=(1, 2), backend: str = "both",
-                       address: str | None = None) -> dict:
+                       address: str | None = None, native_view: bool = False) -> dict:
     """Closed-loop episodes/min per worker count, on local processes and/or Ray.
 
     Start-up is reported apart and not counted in episodes_per_min: for local,
@@ -174,8 +177,9 @@ def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episod
     specs = load_episodes(suite_path(suite), episodes)
     pspec = PolicySpec(policy_name, checkpoint)
     pspec.check()
-    cfg = LoopConfig()
+    cfg = LoopConfig(render_at_policy_resolution=native_view)
     out: dict = {"policy": policy_name, "suite": suite, "episodes": len(specs), "workers": counts,
+                 "policy_view": "native" if native_view else "resized",
                  "cpus": os.cpu_count(), "load_avg_1min_before": round(os.getloadavg()[0], 2)}
     for name in (["local", "ray"] if backend == "both" else [backend]):
         res: dict = {}

@@ -210,7 +210,8 @@ def _set_up_control(ep: _Episode) -> None:
         ep.decoy = decoy_frame_fn(spec)
     if ep.stressor is not None and ep.stressor.instruction(spec.instruction) != spec.instruction:
         ep.row.policy_instruction = ep.stressor.instruction(spec.instruction)
-    ep.pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution)
+    ep.pview = policy_view(policy.requirements, spec.camera, cfg.render_at_policy_resolution, spec.appearance,
+                           shading=ep.stressor is not None and ep.stressor.appearance is not None)
     ep.needs = loop_needs(policy.requirements, ep.ctrl, spec.camera.height, spec.camera.width, ep.pview is not None,
                           whole_buffers=bool(cfg.stress))   # stress conditions read whole frames
     ep.last_x = max([lm.x for lm in scene.landmarks] + [r.center[0] for r in scene.regions] + [scene.ego_start[0]])

@@ -9,6 +9,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from envs.appearance import Appearance
 from envs.render import Needs, Renderer
 from envs.spec import CameraSpec
 from policies.base import Requirements
@@ -55,17 +56,24 @@ def loop_needs(req: Requirements, ctrl: GoalController, height: int, width: int,
 
 
 class PolicyView:
-    """Opt-in (`LoopConfig.render_at_policy_resolution`): the policy's
-    declared buffers rendered directly at its declared resolution by a second
-    camera, instead of the full frame resized. The ground truth and the
-    controller's depth stay at the scenario's resolution; the policy's input
-    pixels differ from the resized ones (edges, thin lines), so its answers,
-    and the frame scores, may differ: not the default."""
+    """Opt-in (`LoopConfig.render_at_policy_resolution`, `--policy-view
+    native`): the policy's declared buffers rendered directly at its declared
+    resolution by a second camera (the episode's, drawn one included), instead
+    of the full frame resized. The ground truth and the controller's depth
+    stay at the scenario's resolution; the policy's input pixels differ from
+    the resized ones (edges, thin lines), so its answers, and the frame
+    scores, may differ: not the default. The scene's `appearance` shades it
+    as it shades the main frame; `shading` (a stress appearance, applied
+    later from depth and road) renders those buffers too."""
 
-    def __init__(self, camera: CameraSpec, req: Requirements):
+    def __init__(self, camera: CameraSpec, req: Requirements, appearance: Appearance | None = None,
+                 shading: bool = False):
         w, h = req.resolution
-        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=True)
-        self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth), road=bool(req.road), instance=False)
+        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=True,
+                                 appearance=appearance)
+        shaded = shading or self.renderer.appearance is not None   # shading reads depth and road
+        self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth) or shaded, road=bool(req.road) or shaded,
+                           instance=False)
 
     def render(self, scene, ego, movers) -> tuple:
         """(rgb, depth, road) at the policy's resolution (buffers it did not declare are stale)."""
@@ -73,11 +81,12 @@ class PolicyView:
         return f.rgb, f.depth, f.road
 
 
-def policy_view(req: Requirements, camera: CameraSpec, enabled: bool) -> PolicyView | None:
+def policy_view(req: Requirements, camera: CameraSpec, enabled: bool, appearance: Appearance | None = None,
+                shading: bool = False) -> PolicyView | None:
     """A PolicyView when enabled and the policy asks for another resolution
     (and reads no ground truth, which is at the scenario's resolution)."""
     if not enabled or req.resolution is None or req.ground_truth:
         return None
     if tuple(req.resolution) == (camera.width, camera.height):
         return None
-    return PolicyView(camera, req)
+    return PolicyView(camera, req, appearance, shading)

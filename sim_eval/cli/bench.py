@@ -3,14 +3,16 @@ subcommand each with its own flags; the work is in sim_eval.bench,
 sim_eval.dataset, policies.gennav.policy and sim_eval.bench_remote.
 
     sim-eval bench render [--frames N] [--json]
-    sim-eval bench loop [--policy P] [--suite S] [--episodes N] [--workers 1,2 [--backend local|ray|both]] [--json]
+    sim-eval bench loop [--policy P] [--suite S] [--episodes N] [--workers 1,2 [--backend local|ray|both]]
+                        [--policy-view resized|native] [--json]
     sim-eval bench model [--policy gennav] [--checkpoint PATH] [--threads T] [--json]
     sim-eval bench dataset [--n N] [--workers K] [--resolution WxH] [--json]
     sim-eval bench remote [--calls N] [--suite S] [--episodes N] [--json]
 """
 from __future__ import annotations
 
-from sim_eval.cli.common import Parser, UserError, int_at_least, positive_int, print_result, workers_list
+from sim_eval.cli.common import (Parser, UserError, add_policy_view_arg, int_at_least, native_view, positive_int,
+                                 print_result, workers_list)
 
 
 def _cmd_render(args) -> int:
@@ -26,9 +28,10 @@ def _cmd_loop(args) -> int:
     if args.workers:   # --workers 1,2: scaling on local and/or Ray
         result = bench.bench_loop_scaling(args.policy or "gennav", args.suite, args.episodes, args.checkpoint,
                                           workers=workers_list(args.workers), backend=args.backend or "both",
-                                          address=args.ray_address)
+                                          address=args.ray_address, native_view=native_view(args))
     else:
-        result = bench.bench_loop(args.policy or ("oracle", "gennav"), args.suite, args.episodes, args.checkpoint)
+        result = bench.bench_loop(args.policy or ("oracle", "gennav"), args.suite, args.episodes, args.checkpoint,
+                                  native_view=native_view(args))
     print_result(result, args.json)
     return 0
 
@@ -77,6 +80,7 @@ def register(sub) -> None:
                     help="worker counts to compare (e.g. 1,2) on --backend")
     lp.add_argument("--backend", choices=["local", "ray", "both"], default=None, help="with --workers: default both")
     lp.add_argument("--ray-address", default=None, metavar="ADDR", help="with --workers: join this Ray cluster")
+    add_policy_view_arg(lp)
     lp.add_argument("--json", action="store_true")
     lp.set_defaults(fn=_cmd_loop)
 

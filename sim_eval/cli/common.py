@@ -191,6 +191,22 @@ def stress_labels(args) -> tuple:
     return parse_stress(getattr(args, "stress", None) or []).labels
 
 
+# -- policy view ------------------------------------------------------------------
+POLICY_VIEWS = ("resized", "native")
+
+
+def add_policy_view_arg(parser) -> None:
+    parser.add_argument("--policy-view", choices=POLICY_VIEWS, default="resized",
+                        help="closed loop: how a policy that declares another resolution gets its frame: resized "
+                             "(the scenario's frame area-resized, default) or native (rendered at its resolution "
+                             "by a second camera); see docs/closed-loop.md")
+
+
+def native_view(args) -> bool:
+    """`--policy-view native`: LoopConfig.render_at_policy_resolution."""
+    return getattr(args, "policy_view", "resized") == "native"
+
+
 # -- output -----------------------------------------------------------------------
 def print_result(result: dict, as_json: bool, width: int = 32) -> None:
     """A benchmark's result: one JSON object, or `key value` lines."""

@@ -10,9 +10,9 @@ import argparse
 import json
 from pathlib import Path
 
-from sim_eval.cli.common import (UserError, add_backend_args, add_policy_args, add_stress_arg, build_policy,
-                                 controller_config, finish, log_to_stderr, number_in, policy_spec, positive_int,
-                                 seed_int, stress_labels, wants_parallel)
+from sim_eval.cli.common import (UserError, add_backend_args, add_policy_args, add_policy_view_arg, add_stress_arg,
+                                 build_policy, controller_config, finish, log_to_stderr, native_view, number_in,
+                                 policy_spec, positive_int, seed_int, stress_labels, wants_parallel)
 from sim_eval.cli.report import add_video_option, check_video
 
 
@@ -72,7 +72,8 @@ def _cmd_run(args) -> int:
     specs = load_suite(ref, args.episodes)       # a bad suite file fails here, before any episode
     args.suite = ref.label                       # the run identity records the suite and its draws
     cfg = LoopConfig(ground_every=args.ground_every, policy_timeout_s=args.policy_timeout,
-                     controller=controller_config(args), stress=stress_labels(args))
+                     controller=controller_config(args), stress=stress_labels(args),
+                     render_at_policy_resolution=native_view(args))
     if parallel:   # each worker builds the policy once (and health-checks it) before any episode
         from sim_eval.backends import run_parallel
         summary = run_parallel(specs, policy_spec(args), args.out, backend=args.backend, workers=args.workers,
@@ -134,6 +135,7 @@ def register(sub) -> None:
     rn.add_argument("--quiet", action="store_true")
     add_backend_args(rn)
     add_stress_arg(rn)
+    add_policy_view_arg(rn)
     add_video_option(rn)
     rn.add_argument("--no-report", action="store_true", help="do not write OUT/report.html")
     rn.set_defaults(fn=_cmd_run)

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import json
 
-from sim_eval.cli.common import build_policy, controller_config, log_to_stderr, positive_int, seed_int
+from sim_eval.cli.common import (UserError, add_policy_view_arg, build_policy, controller_config, log_to_stderr,
+                                 native_view, positive_int, seed_int)
 
 
 def _cmd_stress(args) -> int:
@@ -14,9 +15,13 @@ def _cmd_stress(args) -> int:
     from sim_eval.stress.conditions import parse_condition_list
     from sim_eval.stress.robustness import format_markdown, run_stress
     conds = parse_condition_list(args.conditions) or None      # bad names: one line, before any work
+    if native_view(args) and args.suite is None:
+        raise UserError("--policy-view native: closed loop only (--suite); open-loop samples are rendered at "
+                        "--resolution already")
     policy = build_policy(args)
     getattr(policy, "health_check", lambda: None)()
-    cfg = LoopConfig(ground_every=args.ground_every, controller=controller_config(args))
+    cfg = LoopConfig(ground_every=args.ground_every, controller=controller_config(args),
+                     render_at_policy_resolution=native_view(args))
     log = log_to_stderr(args)
     table = run_stress(policy, args.out, conds, suite=args.suite, episodes=args.episodes or args.n, cfg=cfg,
                        split=args.split, n=args.n, seed=args.seed, resolution=args.resolution,
@@ -44,6 +49,7 @@ def register(sub) -> None:
                    help="conditions to run (default: every sensor corruption at severities 1, 3, 5)")
     s.add_argument("--ground-every", type=positive_int("--ground-every"), default=2)
     s.add_argument("--controller", action="append", metavar="KEY=VALUE")
+    add_policy_view_arg(s)
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue the condition runs already in --out")
     s.add_argument("--json", action="store_true")
