@@ -137,3 +137,18 @@ def test_stress_open_loop_refuses_the_native_view(tmp_path, capsys):
     assert main(["stress", "--policy", "oracle", "--split", "test", "--n", "1", "--out", str(tmp_path / "s"),
                  "--policy-view", "native"]) == 2
     assert "--policy-view native: closed loop only" in capsys.readouterr().err
+
+
+def test_bench_loop_runs_the_view_asked_for(monkeypatch):
+    import sim_eval.run as run_mod
+    from sim_eval.bench import bench_loop
+    seen = []
+    real = run_mod.run_suite
+
+    def spy(*a, cfg=None, **kw):
+        seen.append(cfg.render_at_policy_resolution)
+        return real(*a, cfg=cfg, **kw)
+    monkeypatch.setattr(run_mod, "run_suite", spy)
+    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False, native_view=True)["policy_view"] == "native"
+    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False)["policy_view"] == "resized"
+    assert seen == [True, False]
