@@ -152,3 +152,11 @@ def test_bench_loop_runs_the_view_asked_for(monkeypatch):
     assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False, native_view=True)["policy_view"] == "native"
     assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False)["policy_view"] == "resized"
     assert seen == [True, False]
+
+
+def test_stress_closed_loop_runs_with_the_native_view(tmp_path):
+    out = tmp_path / "s"
+    assert main(["stress", "--policy", "oracle", "--suite", "smoke", "--episodes", "1", "--conditions", "night:1",
+                 "--out", str(out), "--policy-view", "native", "--quiet"]) == 0
+    ids = [json.loads(p.read_text())["identity"]["loop"] for p in sorted((out / "runs").glob("*/run.json"))]
+    assert len(ids) == 2 and all(i.get("render_at_policy_resolution") is True for i in ids)
