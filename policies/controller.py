@@ -49,6 +49,8 @@ SPAN_RANGE_M = 35.0          # a region's across-road span is measured only this
 AHEAD_M = 1.0                # a hypothesis counts as ahead once this far in front of the car
 ARC_LEAD_IN_M = 3.0          # the straight between the swing across the aisle and the quarter arc into a bay
 ARC_POINTS = 20              # points along the quarter arc
+TIGHT_TURN_RADIUS_M = 6.0    # the quarter arc into a bay when the swing before turn_radius_m's would be too tight
+                             # (the car's tightest is 5.6 m at full lock: 2.5 m / sin(atan(tan(pi/4) / 2)))
 BAY_RUN_OUT_M = 6.0          # the path continues this far into the bay past its stop point
 COMMIT_LEAD_M = 1.0          # the car commits this far before the point where its path leaves the lane
 APPROACH_ZONE_M = 18.0       # within this distance (along the path) of the stop: at most approach_speed_mps
@@ -69,7 +71,7 @@ class ControllerConfig:
     turn_radius_m: float = 7.5          # into a bay across the road
     bay_straight_m: float = 2.8         # straight into the bay after the arc
     across_min_depth_m: float = 4.2     # a region this deep across the road is a bay
-    bay_max_length_m: float = 3.5       # ... and so is one deeper than long, if at most this long along the road
+    bay_max_length_m: float = 3.5       # ... and so is one at most this long along the road (in a lot)
     bay_speed_mps: float = 2.2
     bay_aim_back_m: float = 0.4         # aim this far short (along the road) of the bay centre
     max_prep_offset_m: float = 3.3      # how far across the aisle the car may swing before a bay
@@ -196,6 +198,8 @@ class ControllerState:
     swing_radius: float = math.inf       # tightest radius of the planned swing before a bay
     swinging: bool = False               # ... which has begun (re-plans on the way are not judged)
     swing_from: tuple[float, float] | None = None   # road (u, v) where that swing left the lane
+    turn_radius: float | None = None     # radius of the quarter arc into the bay planned last (None: turn_radius_m)
+    swing_turn: float | None = None      # ... kept while the swing before it is under way
 
 
 class GoalController:
@@ -340,7 +344,7 @@ class GoalController:
             return
         goal = max(ahead, key=lambda hy: hy.weight)     # the best-supported region ahead
         if goal is not st.goal:
-            st.swinging, st.swing_from = False, None
+            st.swinging, st.swing_from, st.swing_turn = False, None, None
         st.goal = goal
         st.path, st.stop_xy = self._plan(ego, goal)
         dist = float(np.hypot(*(goal.xy - np.array([x, y]))))
@@ -372,6 +376,28 @@ class GoalController:
 
     # -- planning ---------------------------------------------------------
     def _plan(self, ego, goal: GoalHypothesis) -> tuple[np.ndarray, np.ndarray]:
+        """The path to the goal and its stop point (`_plan_turn`). A bay whose swing across
+        the aisle would be tighter than min_swing_radius_m before a quarter arc of
+        turn_radius_m (the bay became sure late) is planned with the tighter arc of
+        TIGHT_TURN_RADIUS_M, if that makes the swing one the car can follow; a swing
+        under way keeps the arc it began with."""
+        cfg, st = self.cfg, self.state
+        if not self.is_across(goal):
+            return self._plan_turn(ego, goal, cfg.turn_radius_m)
+        if st.swing_turn is not None:
+            st.turn_radius = st.swing_turn
+            return self._plan_turn(ego, goal, st.swing_turn)
+        st.turn_radius = cfg.turn_radius_m
+        plan, radius = self._plan_turn(ego, goal, cfg.turn_radius_m), st.swing_radius
+        if radius < cfg.min_swing_radius_m and TIGHT_TURN_RADIUS_M < cfg.turn_radius_m:
+            tight = self._plan_turn(ego, goal, TIGHT_TURN_RADIUS_M)
+            if st.swing_radius >= cfg.min_swing_radius_m:
+                st.turn_radius = TIGHT_TURN_RADIUS_M
+                return tight
+            st.swing_radius = radius
+        return plan
+
+    def _plan_turn(self, ego, goal: GoalHypothesis, R: float) -> tuple[np.ndarray, np.ndarray]:
         """A polyline for the car's centre to the goal and the stop point on it:
         a cosine S for regions along the road; for bays across it, an S to the
         far side of the aisle, a straight, a quarter arc and a straight in. The
@@ -400,7 +426,6 @@ class GoalController:
                     # too close for the S at its radius: stop where the path is at the stop's u (mid-S)
                     yield u, v, ug, float(np.interp(ug, u, v)), math.inf
         else:
-            R = cfg.turn_radius_m
             side = 1.0 if vg > v0 else -1.0
             lo, hi = goal.across_span
             if hi - lo >= cfg.across_min_depth_m:
@@ -535,13 +560,15 @@ class GoalController:
         return ug, vg
 
     def is_across(self, goal: GoalHypothesis) -> bool:
-        """A bay across the road rather than a region along it: deeper than long, and
-        deeper than any lane is wide or too short along the road to hold the car (a bay
-        whose deep end is hidden); decided on extents, which occlusion can only shrink."""
+        """A bay across the road rather than a region along it: deeper than long and
+        deeper than any lane is wide, or too short along the road to hold the car,
+        however shallow it looks (a bay whose deep end is hidden behind its parked
+        neighbour can look no deeper than long); decided on extents, which occlusion
+        can only shrink."""
         cfg = self.cfg
         along, across = goal.extent
-        return bool(self.state.bays and across > along
-                    and (across >= cfg.across_min_depth_m or along <= cfg.bay_max_length_m))
+        return bool(self.state.bays and ((across > along and across >= cfg.across_min_depth_m)
+                                         or along <= cfg.bay_max_length_m))
 
     def merge_start(self) -> float | None:
         """Along-road coordinate where the path leaves the lane (None without a path)."""
@@ -576,7 +603,7 @@ class GoalController:
         if self.is_across(st.goal):
             # keep refining a bay until the quarter arc begins; the swing across the aisle
             # before it leaves the lane too, so it also waits for the commit evidence
-            commit = self._along(st.goal.xy) - cfg.turn_radius_m - ARC_LEAD_IN_M
+            commit = self._along(st.goal.xy) - (st.turn_radius or cfg.turn_radius_m) - ARC_LEAD_IN_M
             start = self.merge_start()
             if not self._can_commit(st.goal) and start is not None:
                 commit = min(commit, start)
@@ -584,6 +611,7 @@ class GoalController:
                 st.swinging = True       # the swing has begun on a path the car can follow
                 if st.swing_from is None:
                     st.swing_from = (start, math.cos(st.road_heading) * st.lane_y)
+                    st.swing_turn = st.turn_radius
             return commit
         commit = self.merge_start()
         if commit is None:   # the path stays in the lane: committing is braking for the stop
