@@ -4,7 +4,7 @@ import pytest
 from envs.camera import Camera
 from envs.families import get_family
 from envs.spec import CameraSpec
-from policies.controller import ACCEL_RANGE, GoalController
+from policies.controller import ACCEL_RANGE, TIGHT_TURN_RADIUS_M, GoalController, GoalHypothesis
 from policies.ground_geometry import footprint_touches
 from tests.envs.helpers import scene_of
 
@@ -76,6 +76,39 @@ def test_a_bay_whose_deep_end_is_hidden_is_entered_head_in():
     assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
     heading = ctrl.state.path[-1] - ctrl.state.path[-2]
     assert abs(heading[1]) > abs(heading[0])                  # the path ends pointing into the bay
+
+
+def test_a_short_region_in_a_lot_is_a_bay_however_shallow_it_looks():
+    """Only 2.4 m of a 5.6 m bay are seen: no deeper than long, yet a region 2.8 m long could not
+    hold the car along the aisle, so in a lot it is a bay (the car turns in head first); on a
+    street, or 6 m long along the aisle, it stays a region along the road."""
+    scene = scene_of("parking", ego={"speed_mps": 4.0})
+    seen = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 6.4], [31.1, 6.4]])
+    pos, speed, crashed, ctrl = _drive(scene, seen)
+    assert ctrl.is_across(ctrl.state.goal) and not crashed and ctrl.arrived
+    assert 31.1 < pos[0] < 33.9 and 5.0 < pos[1] < 9.6
+    heading = ctrl.state.path[-1] - ctrl.state.path[-2]
+    assert abs(heading[1]) > abs(heading[0])                  # the path ends pointing into the bay
+    for bays, extent, across in ((False, (2.8, 2.4), False), (True, (6.0, 3.5), False), (True, (2.8, 2.4), True)):
+        ctrl = GoalController(CAM)
+        ctrl.reset(lane_y=0.0, bays=bays)
+        goal = GoalHypothesis(np.array([32.5, 5.2]), 0.0, 1.0, extent=np.array(extent))
+        assert ctrl.is_across(goal) is across
+
+
+def test_a_bay_sure_late_is_entered_on_the_tighter_arc():
+    """First seen 20 m before the bay: the swing before the usual 7.5 m arc would be too tight to
+    follow, but the one before a 6 m arc is not, so the car enters the bay on it (without that arc
+    it would pass the bay: test_a_bay_sure_too_late_for_the_swing_is_passed_not_entered)."""
+    scene = scene_of("parking", ego={"speed_mps": 6.0})
+    bay = np.array([[31.1, 4.0], [33.9, 4.0], [33.9, 9.6], [31.1, 9.6]])
+    trace = []
+    pos, speed, crashed, ctrl = _drive(scene, bay, seen_from_x=12.0, steps=200, trace=trace)
+    assert ctrl.state.turn_radius == TIGHT_TURN_RADIUS_M < ctrl.cfg.turn_radius_m
+    assert ctrl.state.swing_turn == TIGHT_TURN_RADIUS_M        # kept while the swing is under way
+    assert not crashed and ctrl.arrived
+    assert 31.1 < pos[0] < 33.9 and 4.0 < pos[1] < 9.6
+    assert min(p[1] for p in trace) > -3.5                    # the swing stays within the aisle
 
 
 def test_a_late_swing_before_a_bay_is_replanned_from_where_it_left_the_lane():
