@@ -200,6 +200,7 @@ class ControllerState:
     swing_from: tuple[float, float] | None = None   # road (u, v) where that swing left the lane
     turn_radius: float | None = None     # radius of the quarter arc into the bay planned last (None: turn_radius_m)
     swing_turn: float | None = None      # ... kept while the swing before it is under way
+    path_blocked: bool = False           # the path planned last touches an obstacle (it stops in the lane)
 
 
 class GoalController:
@@ -379,8 +380,8 @@ class GoalController:
         """The path to the goal and its stop point (`_plan_turn`). A bay whose swing across
         the aisle would be tighter than min_swing_radius_m before a quarter arc of
         turn_radius_m (the bay became sure late) is planned with the tighter arc of
-        TIGHT_TURN_RADIUS_M, if that makes the swing one the car can follow; a swing
-        under way keeps the arc it began with."""
+        TIGHT_TURN_RADIUS_M, if that makes the swing one the car can follow and its
+        swept footprint is clear of obstacles; a swing under way keeps the arc it began with."""
         cfg, st = self.cfg, self.state
         if not self.is_across(goal):
             return self._plan_turn(ego, goal, cfg.turn_radius_m)
@@ -390,11 +391,12 @@ class GoalController:
         st.turn_radius = cfg.turn_radius_m
         plan, radius = self._plan_turn(ego, goal, cfg.turn_radius_m), st.swing_radius
         if radius < cfg.min_swing_radius_m and TIGHT_TURN_RADIUS_M < cfg.turn_radius_m:
+            blocked = st.path_blocked
             tight = self._plan_turn(ego, goal, TIGHT_TURN_RADIUS_M)
-            if st.swing_radius >= cfg.min_swing_radius_m:
+            if st.swing_radius >= cfg.min_swing_radius_m and not st.path_blocked:
                 st.turn_radius = TIGHT_TURN_RADIUS_M
                 return tight
-            st.swing_radius = radius
+            st.swing_radius, st.path_blocked = radius, blocked
         return plan
 
     def _plan_turn(self, ego, goal: GoalHypothesis, R: float) -> tuple[np.ndarray, np.ndarray]:
@@ -458,10 +460,11 @@ class GoalController:
             xy, stop = self._polyline(u, v, gu, gv, c, s)
             fallback = self._blocked_path_stop(xy, stop, np.array([x, y]), lane_v, c, s)
             if fallback is None:
-                st.swing_radius = radius
+                st.swing_radius, st.path_blocked = radius, False
                 return xy, stop
             if first is None:   # nothing clears: the first, ending in the lane
                 first, st.swing_radius = (xy, fallback), radius
+        st.path_blocked = True
         return first
 
     @staticmethod

@@ -111,6 +111,22 @@ def test_a_bay_sure_late_is_entered_on_the_tighter_arc():
     assert min(p[1] for p in trace) > -3.5                    # the swing stays within the aisle
 
 
+def test_the_tighter_arc_is_taken_only_on_a_clear_path():
+    """Sure 15 m before a bay: the swing before the 7.5 m arc is too tight, the one before the 6 m
+    arc is not, and nothing is in the way: the 6 m arc. With a car where that swing goes (so the
+    planned path would end in the lane), the bay is passed as before, not swung towards."""
+    for obstacles, turn, commits in ((np.zeros((0, 2)), TIGHT_TURN_RADIUS_M, True),
+                                     (np.array([[x, y] for x in np.linspace(21, 24, 7)
+                                                for y in np.linspace(-3.4, -1.4, 6)]), 7.5, False)):
+        ctrl = GoalController(CAM)
+        ctrl.reset(lane_y=0.0, bays=True)
+        goal = GoalHypothesis(np.array([32.5, 6.8]), np.pi / 2, 1.0, 3, 20.0, np.array([2.8, 5.6]), (4.0, 9.6), 7.0)
+        ctrl.state.obstacles = obstacles
+        ctrl._plan((17.0, 0.0, 0.0), goal)
+        assert ctrl.state.turn_radius == turn and ctrl.state.path_blocked is not commits
+        assert ctrl._can_commit(goal) is commits
+
+
 def test_a_late_swing_before_a_bay_is_replanned_from_where_it_left_the_lane():
     """A bay seen late: the swing across the aisle starts at once. Re-planned on the way from
     where it left the lane, the S stays the one begun; re-planned afresh from the car (still within
