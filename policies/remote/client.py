@@ -14,7 +14,6 @@ at construction (server down, refused, another protocol) are `PolicyError`
 """
 from __future__ import annotations
 
-import inspect
 import itertools
 import time
 import urllib.error
@@ -22,17 +21,15 @@ import urllib.request
 from urllib.parse import urlsplit
 
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
-from websockets.sync.client import connect
 
 from policies.base import Observation, Policy, Prediction, Requirements
 from policies.errors import PolicyError
 from policies.remote import shm
+from policies.remote.direct import DirectConnection
 from policies.remote.protocol import (InvalidPrediction, ProtocolError, decode_prediction, encode_observation,
                                       make_packer, metadata_extensions, pack, parse_metadata, unpack)
 
 TOO_BIG = 1009   # WebSocket close code: message too big
-# websockets >= 17 warns when connect() is used without `with` unless asked for the connection directly
-_LEGACY = {"legacy": True} if "legacy" in inspect.signature(connect).parameters else {}
 
 
 class RemotePolicyError(RuntimeError):
@@ -77,8 +74,7 @@ class RemotePolicy(Policy):
     def _open(self) -> None:
         """Connect and read the metadata handshake."""
         try:
-            ws = connect(self.url, open_timeout=self.connect_timeout_s, compression=None, max_size=self.max_size,
-                         ping_interval=None, proxy=None, close_timeout=1, **_LEGACY)
+            ws = DirectConnection(self.url, self.connect_timeout_s, self.max_size, send_timeout=self.timeout_s)
         except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
             raise RemotePolicyError("connection", f"cannot connect ({type(exc).__name__}: {exc})") from None
         try:

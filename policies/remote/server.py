@@ -4,9 +4,12 @@ One policy per server process. Calls that arrive together (from several
 clients, e.g. local or Ray simulation workers) are batched: the batcher
 waits up to `max_wait_ms` after the first call for up to `max_batch` calls
 and answers them with one `predict_batch`, so many workers share one model
-(one GPU in a user's setup). The model runs in one thread beside the event
-loop, so the server keeps accepting, answering health checks and reading
-frames while it computes. An error in one call is answered as an `error`
+(one GPU in a user's setup). The model runs in the event loop's own thread
+(the caller's thread with `serve_forever`): an answer is computed and sent
+without a hand-off between threads, which in lock-step is the whole cost of a
+call beyond the model. While a batch computes, the server reads nothing: other
+clients' frames and health checks wait in their sockets for the batch, and
+the next batch takes every call that came in meanwhile. An error in one call is answered as an `error`
 message and the server keeps serving. `GET /healthz` answers 200 once the
 policy is loaded. Policies that read ground truth cannot be served: the
 protocol never sends it. Clients on the same host may send the arrays
@@ -15,8 +18,6 @@ through shared memory (extension `shm`, offered unless `shm=False`).
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures as futures
-import queue
 import sys
 import threading
 import time
@@ -73,13 +74,11 @@ class PolicyServer:
         self.batches = 0
         self.clients = 0
         self.segments_attached = 0
-        self._model = futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-eval-policy")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
-        self._jobs: queue.Queue | None = None   # set by serve_forever: the model runs in the caller's thread
 
     # -- HTTP health and the protocol ---------------------------------------------------------
     def _process_request(self, connection, request):
@@ -164,12 +163,8 @@ class PolicyServer:
 
     # -- batching -----------------------------------------------------------------------------
     async def _run(self, fn, *args):
-        loop = asyncio.get_running_loop()
-        if self._jobs is None:
-            return await loop.run_in_executor(self._model, fn, *args)
-        fut = loop.create_future()
-        self._jobs.put((fn, args, loop, fut))
-        return await fut
+        """The model's work, in the loop's thread (it blocks the loop: see the module's docstring)."""
+        return fn(*args)
 
     async def _queue_call(self, obs):
         fut = asyncio.get_running_loop().create_future()
@@ -230,9 +225,6 @@ class PolicyServer:
             self._ready.set()
         finally:
             self._loop.close()
-            self._model.shutdown(wait=False)
-            if self._jobs is not None:
-                self._jobs.put(None)
 
     def _listen_error(self) -> PolicyError:
         exc = self._error
@@ -240,27 +232,13 @@ class PolicyServer:
                            f"({getattr(exc, 'strerror', None) or exc})")
 
     def serve_forever(self) -> None:
-        """Serve until stopped, the event loop in a helper thread and the model in
-        this one: torch's CPU kernels run slower in a helper thread than in the
-        main thread (figures: docs/performance.md)."""
-        self._jobs = queue.Queue()
-        loop_thread = threading.Thread(target=self._run_loop, name="sim-eval-serve-io", daemon=True)
-        loop_thread.start()
+        """Serve in the caller's thread until stopped (the model runs in it too:
+        torch's CPU kernels ran slower in a helper thread than in the main
+        thread, figures in docs/performance.md)."""
         try:
-            while True:
-                job = self._jobs.get()
-                if job is None:
-                    break
-                fn, args, loop, fut = job
-                try:
-                    result = fn(*args)
-                except Exception as exc:  # noqa: BLE001 - handed to the waiting call
-                    _deliver(loop, fut, None, exc)
-                else:
-                    _deliver(loop, fut, result, None)
-        finally:
-            self.stop()
-            loop_thread.join(timeout=5)
+            self._run_loop()
+        except KeyboardInterrupt:
+            pass
         if self._error is not None:
             raise self._listen_error()
 
@@ -299,17 +277,6 @@ def _set_torch_threads(threads: int | None) -> None:
     torch = sys.modules.get("torch")
     if threads is not None and torch is not None:
         torch.set_num_threads(int(threads))
-
-
-def _deliver(loop, fut, result, exc) -> None:
-    """Complete an asyncio future from another thread (if the loop still runs)."""
-    def done():
-        if not fut.done():
-            fut.set_exception(exc) if exc is not None else fut.set_result(result)
-    try:
-        loop.call_soon_threadsafe(done)
-    except RuntimeError:          # the loop has closed: nobody waits any more
-        pass
 
 
 def serve_policy(policy: Policy, host: str = "127.0.0.1", port: int = 8765, max_batch: int = 8,
