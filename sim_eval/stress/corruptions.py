@@ -226,7 +226,14 @@ def _enlarge(small: np.ndarray, d: int, w: int, h: int) -> np.ndarray:
 
 def _halve(img: np.ndarray, levels: int) -> np.ndarray:
     """`levels` times the 2 x 2 block means, an odd side first padded by its
-    edge row / column: small pixel j covers full pixels [j d, (j + 1) d)."""
+    edge row / column: small pixel j covers full pixels [j d, (j + 1) d). The
+    first two rounds in one pass (kernels.quarter_rows, the same bytes) when
+    both sides are multiples of 4."""
+    h, w = img.shape[:2]
+    if levels >= 2 and h % 4 == 0 and w % 4 == 0:
+        out = np.empty((h // 4, w // 4, 3), np.uint8)
+        K.quarter_rows(_rows(img), out.reshape(h // 4, -1), np.empty(3 * w, np.uint16), np.empty(3 * w, np.uint16))
+        img, levels = out, levels - 2
     for _ in range(levels):
         h, w = img.shape[:2]
         if h % 2 or w % 2:

@@ -285,3 +285,40 @@ def blend_dirt(img, out, row, y0, x0, keep, dirt, lo, hi):
             v = np.int32(src[i]) * np.int32(kr[i]) + np.int32(127)
             v = ((v + np.int32(1) + (v >> 8)) >> 8) + np.int32(dr[i])
             dst[i] = np.uint8(min(v, np.int32(255)))
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
+def quarter_rows(img, out, u0, u1):
+    """out = two rounds of OpenCV's exact 2 x 2 means ((a + b + c + d + 2) >> 2,
+    `cv2.resize` INTER_AREA at 1/2) in one pass over the frame: the first round
+    for both row pairs of each 4 rows into u0 / u1 (every byte offset, so the
+    loop vectorises; the 3-byte shift is the next pixel), the second only at
+    the offsets it keeps. img is (h, 3 w) uint8 with h, w multiples of 4, out
+    (h / 4, 3 w / 4); u0, u1 hold a row (3 w uint16). Returns a byte of no
+    meaning (_touch)."""
+    m = img.shape[1]
+    w4 = out.shape[1] // 3
+    flat = img.reshape(-1)
+    two = np.uint16(2)
+    ahead = np.uint8(0)
+    for y in range(out.shape[0]):
+        ahead |= _touch(flat, (4 * y + 4 + PREFETCH_ROWS) * m, 4 * m)
+        r0 = img[4 * y]
+        r1 = img[4 * y + 1]
+        r2 = img[4 * y + 2]
+        r3 = img[4 * y + 3]
+        r0s = r0[3:]
+        r1s = r1[3:]
+        r2s = r2[3:]
+        r3s = r3[3:]
+        a = u0[:m - 3]
+        b = u1[:m - 3]
+        for j in range(m - 3):
+            a[j] = (np.uint16(r0[j]) + np.uint16(r1[j]) + np.uint16(r0s[j]) + np.uint16(r1s[j]) + two) >> two
+            b[j] = (np.uint16(r2[j]) + np.uint16(r3[j]) + np.uint16(r2s[j]) + np.uint16(r3s[j]) + two) >> two
+        orow = out[y]
+        for x in range(w4):
+            for c in range(3):
+                i = 12 * x + c
+                orow[3 * x + c] = np.uint8((u0[i] + u1[i] + u0[i + 6] + u1[i + 6] + two) >> two)
+    return ahead

@@ -73,6 +73,27 @@ def test_defocus_reduction_is_the_padded_block_mean(img, levels):
     assert inner.max() <= levels and np.abs(got - want).max() <= 8
 
 
+def _rounded_halvings(img, levels):
+    """The plain reference: `levels` times (a + b + c + d + 2) // 4 over 2 x 2 blocks, odd sides edge-padded."""
+    out = img.astype(np.int64)
+    for _ in range(levels):
+        out = np.pad(out, ((0, out.shape[0] % 2), (0, out.shape[1] % 2), (0, 0)), mode="edge")
+        out = (out[0::2, 0::2] + out[1::2, 0::2] + out[0::2, 1::2] + out[1::2, 1::2] + 2) // 4
+    return out.astype(np.uint8)
+
+
+@pytest.mark.parametrize("shape", [(360, 640), (364, 644), (900, 1600), (8, 12), (12, 4)])
+def test_defocus_reduction_is_the_rounded_halvings(shape):
+    """kernels.quarter_rows (sides multiples of 4) gives the bytes of two rounded
+    2 x 2 means, as cv2.resize's INTER_AREA halving does, then the odd levels."""
+    rng = np.random.default_rng(shape[0])
+    img = rng.integers(0, 256, shape + (3,), dtype=np.uint8)
+    half = cv2.resize(img, (shape[1] // 2, shape[0] // 2), interpolation=cv2.INTER_AREA)
+    assert np.array_equal(half, _rounded_halvings(img, 1))                   # OpenCV's own rounding
+    for levels in (2, 3, 4):
+        assert np.array_equal(C._halve(img, levels), _rounded_halvings(img, levels)), levels
+
+
 def test_defocus_upscale_keeps_pixel_centres(img):
     """The warp back to full size puts each small pixel's value at its block's
     centre: a frame constant per d x d block comes back unchanged inside the blocks."""
