@@ -18,21 +18,32 @@ GOOD = {"exist_prob": 0.9, "polygons": [np.array([[10.0, 10.0], [50.0, 10.0], [5
         "class_probs": [0.1, 0.8, 0.1]}
 
 
-class FakeServer:
-    def __init__(self, mode: str = "ok"):
-        self.mode = mode
-        self.infers = 0
-        self.resets = 0
+class BackgroundServer:
+    """A websockets server on 127.0.0.1 in a daemon thread: a subclass's `_main`
+    sets `self.port` and `self._ready` once it listens."""
+
+    def _start(self) -> None:
         self.port = None
         self._ready = threading.Event()
-        self._loop = None
-        self._stop = None
         threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True).start()
         assert self._ready.wait(10)
+
+    async def _main(self):
+        raise NotImplementedError
 
     @property
     def url(self) -> str:
         return f"ws://127.0.0.1:{self.port}"
+
+
+class FakeServer(BackgroundServer):
+    def __init__(self, mode: str = "ok"):
+        self.mode = mode
+        self.infers = 0
+        self.resets = 0
+        self._loop = None
+        self._stop = None
+        self._start()
 
     async def _main(self):
         self._loop = asyncio.get_running_loop()

@@ -16,20 +16,15 @@ from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 from policies.remote.direct import DirectConnection
+from tests.policies.fake_remote import BackgroundServer
 
 
-class EchoServer:
+class EchoServer(BackgroundServer):
     """Answers each binary message by what `mode` says (in a background thread)."""
 
     def __init__(self, mode: str = "echo"):
-        self.mode, self.port, self.pongs = mode, None, 0
-        self._ready = threading.Event()
-        threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True).start()
-        assert self._ready.wait(10)
-
-    @property
-    def url(self) -> str:
-        return f"ws://127.0.0.1:{self.port}"
+        self.mode, self.pongs = mode, 0
+        self._start()
 
     async def _main(self):
         async with serve(self._handler, "127.0.0.1", 0, compression=None, max_size=2**24,
