@@ -23,6 +23,8 @@ from policies.controller import ControllerConfig
 
 STEP_M = 1.0
 MAX_APPROACH_M = 250.0
+PROBE_BEFORE_M = 6.0     # first pose tried: this far before the last pose in time (a region is present there in
+                         # 219 of the 224 target episodes of core, parking-reach and goal-reach)
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,7 @@ class Solvability:
 
     solvable: bool | None
     reason: str = ""
-    seen_after_m: float | None = None    # distance driven when a region is first present in time
+    seen_after_m: float | None = None    # distance driven at the pose found with a region present in time
     braking_m: float | None = None
 
     def as_row(self) -> dict:
@@ -62,13 +64,25 @@ def check_scene(scene, camera: CameraSpec, speed_mps: float, decel_mps2: float |
     renderer = renderer or Renderer(camera, reuse_buffers=True)
     # presence reads the region masks (their rows are always rendered) and the landmarks' boxes: nothing else
     presence_only = Needs(rgb=False, depth=False, road=True, instance=False, rows=np.zeros(camera.height, np.uint8))
-    for s in np.arange(0.0, last + 1e-9, step_m):
+    poses = np.arange(0.0, last + 1e-9, step_m)
+    for s in _probe_order(poses, last - PROBE_BEFORE_M):
         x, y = start + s * heading
         frame = renderer.render(scene, (float(x), float(y), float(h)), needs=presence_only)
         if any(r.present and s + brake <= far[r.index] for r in frame.regions):
             return Solvability(True, "", float(s), brake)
     return Solvability(False, f"no target region is present in any frame of the approach up to "
                               f"{brake:.1f} m (braking distance) before it", None, brake)
+
+
+def _probe_order(poses: np.ndarray, likely: float) -> list[float]:
+    """The approach's poses, the one nearest `likely` first, then the rest in
+    order: the answer (is a region present in time at any pose?) does not
+    depend on the order, and the likely pose usually settles it in one frame
+    instead of the ~15 an in-order scan renders before a far target is present."""
+    if not len(poses):
+        return []
+    k = int(np.argmin(np.abs(poses - likely)))
+    return [float(poses[k])] + [float(p) for i, p in enumerate(poses) if i != k]
 
 
 def row_fields(scene, camera: CameraSpec, speed_mps: float, renderer: Renderer | None = None) -> dict:

@@ -53,3 +53,45 @@ def test_every_run_row_records_solvable(tmp_path):
     assert [r["solvable"] for r in rows] == [False, True]
     assert rows[0]["solvable_reason"] and rows[1]["solvable_reason"] is None
     assert rows[0]["outcome"] != "success" and rows[1]["outcome"] == "success"
+
+
+def test_the_likely_pose_first_gives_the_in_order_answer_in_fewer_frames(monkeypatch):
+    """check_scene tries the pose PROBE_BEFORE_M before the last in-time pose first:
+    the same answer as scanning the approach from the start, with fewer renders."""
+    from envs.families import get_family
+    from envs.render import Renderer
+    from sim_eval import solvability as S
+    from sim_eval.suites import suite_path
+    calls = [0]
+    render = Renderer.render
+
+    def counted(self, *a, **k):
+        calls[0] += 1
+        return render(self, *a, **k)
+    monkeypatch.setattr(Renderer, "render", counted)
+    specs = [s for s in load_episodes(suite_path("core"), None) if s.targets][:12]
+    specs += [s for s in load_episodes(suite_path("parking-reach"), None)][:6]
+    probed = scanned = 0
+    for spec in specs:
+        scene = get_family(spec.family).build_scene(spec)
+        calls[0] = 0
+        fast = S.check_scene(scene, spec.camera, spec.ego.speed_mps)
+        probed += calls[0]
+        monkeypatch.setattr(S, "_probe_order", lambda poses, likely: [float(p) for p in poses])
+        calls[0] = 0
+        slow = S.check_scene(scene, spec.camera, spec.ego.speed_mps)
+        scanned += calls[0]
+        monkeypatch.undo()
+        monkeypatch.setattr(Renderer, "render", counted)
+        assert (fast.solvable, fast.reason) == (slow.solvable, slow.reason), spec.id
+    assert probed * 3 < scanned, (probed, scanned)
+
+
+def test_the_probe_order_visits_every_pose_once():
+    import numpy as np
+
+    from sim_eval.solvability import _probe_order
+    poses = np.arange(0.0, 10.5, 1.0)
+    order = _probe_order(poses, 7.2)
+    assert order[0] == 7.0 and sorted(order) == list(poses) and len(order) == len(poses)
+    assert _probe_order(np.arange(0.0), 3.0) == []
