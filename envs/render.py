@@ -17,12 +17,12 @@ import numpy as np
 from envs import kernel_threads, raster, raster_bands
 from envs.appearance import Appearance, apply_appearance
 from envs.camera import NEAR_M, Camera, CameraPose, Intrinsics
-from envs.meshes import Mesh, box_mesh, landmark_mesh
+from envs.meshes import landmark_mesh
 from envs.scene import Scene
+from envs.scene_geometry import flatten, mesh_part, static_geometry, surfaces
 from envs.spec import CameraSpec
 
 FAR_M = 400.0
-TERRAIN_RGB = (98, 108, 84)
 SKY_TOP = np.array([92, 140, 205], dtype=np.float64)
 SKY_HORIZON = np.array([196, 212, 228], dtype=np.float64)
 PRESENT_BOX_FRACTION = 0.5      # landmark 2D box at least half inside the image
@@ -155,81 +155,6 @@ class Frame:
         return self._gt
 
 
-@dataclass
-class _Geometry:
-    verts: np.ndarray
-    fptr: np.ndarray
-    fflags: np.ndarray
-    fobj: np.ndarray
-    colors: np.ndarray
-    inst: np.ndarray
-    road: np.ndarray
-    n_ground: int
-    _surf: tuple | None = None
-
-    def surfaces(self):
-        if self._surf is None:
-            self._surf = _surfaces(self.colors, self.inst, self.road)
-        return self._surf
-
-
-def _surfaces(colors, inst, road):
-    """Surface table: 0 sky, 1 terrain, 2 + f for face f."""
-    nf = len(colors)
-    scolor = np.empty((nf + 2, 3), np.uint8)
-    scolor[0] = 0
-    scolor[1] = TERRAIN_RGB
-    scolor[2:] = colors
-    sinst = np.zeros(nf + 2, np.int32)
-    sinst[2:] = inst
-    sroad = np.zeros(nf + 2, np.uint8)
-    sroad[2:] = road
-    return scolor, sinst, sroad, np.arange(2, nf + 2, dtype=np.int32)
-
-
-def _flatten(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, bool]]) -> _Geometry:
-    """parts: (verts, fptr, colors, flags, obj, inst, road) per mesh instance
-    (the per-face columns repeated per part in one call each)."""
-    if not parts:
-        return _Geometry(np.zeros((0, 3)), np.zeros(1, np.int32), np.zeros(0, np.uint8), np.zeros(0, np.int32),
-                         np.zeros((0, 3), np.uint8), np.zeros(0, np.int32), np.zeros(0, np.uint8), 0)
-    nfs = np.array([len(p[1]) - 1 for p in parts], np.int64)
-    nverts = np.array([p[1][-1] for p in parts], np.int64)
-    base = np.concatenate([[0], np.cumsum(nverts)])
-    fptr = np.concatenate([np.concatenate([p[1][:-1] for p in parts]).astype(np.int64) + np.repeat(base[:-1], nfs),
-                           base[-1:]]).astype(np.int32)
-    col = list(zip(*[p[3:] for p in parts]))
-    return _Geometry(np.ascontiguousarray(np.concatenate([p[0] for p in parts]), dtype=np.float64), fptr,
-                     np.repeat(np.array(col[0], np.uint8), nfs), np.repeat(np.array(col[1], np.int32), nfs),
-                     np.concatenate([p[2] for p in parts]).astype(np.uint8),
-                     np.repeat(np.array(col[2], np.int32), nfs), np.repeat(np.array(col[3], np.uint8), nfs), 0)
-
-
-def _ground_part(poly: np.ndarray, color, road: bool):
-    v = np.column_stack([poly, np.zeros(len(poly))])
-    return (v, np.array([0, len(poly)], np.int32), np.array([color], np.uint8), raster.FLAG_GROUND, -1, 0, road)
-
-
-def _mesh_part(mesh: Mesh, x, y, heading, obj: int, inst: int):
-    return (mesh.transformed(x, y, heading), mesh.fptr, mesh.colors, 0, obj, inst, False)
-
-
-def static_geometry(scene: Scene) -> _Geometry:
-    """Flattened static faces of a scene, cached on it: ground first, then objects."""
-    if scene._geometry is None:
-        parts = [_ground_part(g.polygon, g.color, g.road) for g in scene.ground]
-        n_ground = len(parts)
-        for p in scene.props:
-            parts.append(_mesh_part(box_mesh(p.length, p.width, p.height, p.color), p.x, p.y, p.heading, -1, 0))
-        for lm in scene.landmarks:
-            parts.append(_mesh_part(landmark_mesh(lm.category, lm.color), lm.x, lm.y, lm.heading,
-                                    lm.index, lm.instance_id))
-        geo = _flatten(parts)
-        geo.n_ground = n_ground
-        scene._geometry = geo
-    return scene._geometry
-
-
 class Renderer:
     """Renders scenes through one camera configuration."""
 
@@ -271,9 +196,9 @@ class Renderer:
         pose = cam.pose(x, y, h)
         geo = static_geometry(scene)
         if movers:
-            parts = [_mesh_part(landmark_mesh(m.category, m.color), m.x, m.y, m.heading, -1,
+            parts = [mesh_part(landmark_mesh(m.category, m.color), m.x, m.y, m.heading, -1,
                                 MOVER_INSTANCE_BASE + j) for j, m in enumerate(movers)]
-            dyn = _flatten(parts)
+            dyn = flatten(parts)
             verts = np.concatenate([geo.verts, dyn.verts])
             fptr = np.concatenate([geo.fptr[:-1], dyn.fptr + geo.fptr[-1]]).astype(np.int32)
             fflags = np.concatenate([geo.fflags, dyn.fflags])
@@ -284,7 +209,7 @@ class Renderer:
         else:
             verts, fptr, fflags, fobj = geo.verts, geo.fptr, geo.fflags, geo.fobj
             colors, inst, roadf = geo.colors, geo.inst, geo.road
-        scolor, sinst, sroad, fsurf = _surfaces(colors, inst, roadf) if movers else geo.surfaces()
+        scolor, sinst, sroad, fsurf = surfaces(colors, inst, roadf) if movers else geo.surfaces()
         n_obj = len(scene.landmarks)
         amodal = np.zeros(max(n_obj, 1), np.int64)
         bbox = np.empty((max(n_obj, 1), 4))

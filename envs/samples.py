@@ -49,9 +49,10 @@ from envs.errors import InputError
 from envs import fastrng, kernel_threads
 from envs.camera import Camera, draw_camera
 from envs.families import get_family
-from envs.fast_scene import ego_start, fast_scene, scene_geometry
+from envs.fast_scene import ego_start, fast_scene
 from envs.instructions import attribute_differences, compose_instruction, matching_landmarks, parse_instruction
 from envs.render import Renderer
+from envs.scene_geometry import static_geometry
 from envs.sample_layout import _clip_to_image, _Layout, _layout_placed, _signed_area2, _View
 from envs.sample_plans import _PLANNERS
 from envs.spec import CameraJitter, CameraSpec, EgoSpec, ScenarioSpec, TargetSpec
@@ -342,7 +343,7 @@ class SampleGenerator:
             ego=EgoSpec(speed_mps=EGO_SPEED[family], s_m=s_m), landmarks=tuple(lay.specs),
             instruction=ins.text, targets=tuple(TargetSpec(plan.relation, t) for t in target_ids), type=kind)
         scene = fast_scene(spec, lay.placed)
-        scene_geometry(scene)
+        static_geometry(scene)
         frame = self.renderer.render(scene, scene.ego_start)
         W, H = self.camera.width, self.camera.height
         views = {v.id: v for v in frame.landmarks}

@@ -4,6 +4,7 @@ depth buffer, and the car's footprint tested against them."""
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,16 +44,34 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
         return np.zeros((0, 2))
     H, W = d.shape
     sy, sx = _grid_steps(camera, H, W, step)
-    vv, uu = np.mgrid[sy // 2:H:sy, sx // 2:W:sx]
-    z = d[vv, uu].reshape(-1).astype(np.float64)
+    z = d[sy // 2:H:sy, sx // 2:W:sx].reshape(-1).astype(np.float64)
     ok = np.isfinite(z) & (z > 0) & (z < max_range)
     if not ok.any():
         return np.zeros((0, 2))
-    # pixel coordinates in the camera's own resolution
-    uv = np.column_stack([uu.reshape(-1)[ok] * (camera.width / W), vv.reshape(-1)[ok] * (camera.height / H)])
-    pts = camera.backproject_depth(pose, uv, z[ok])
-    keep = (pts[:, 2] < -min_height) & (pts[:, 2] > -max_height)
-    return pts[keep, :2]
+    # the rays of the sampled pixels (in the camera's own resolution), as `Camera.pixel_rays` makes them
+    dx, dy = _grid_directions(camera.K, camera.width, camera.height, H, W, sy, sx)
+    dirs = np.empty((int(np.count_nonzero(ok)), 3))
+    dirs[:, 0] = dx[ok]
+    dirs[:, 1] = dy[ok]
+    dirs[:, 2] = 1.0
+    rays = dirs @ pose.R
+    zk = z[ok]
+    height = pose.C[2] + rays[:, 2] * zk
+    keep = (height < -min_height) & (height > -max_height)
+    return pose.C[:2] + rays[keep, :2] * zk[keep, None]
+
+
+@lru_cache(maxsize=32)
+def _grid_directions(K, cam_w: int, cam_h: int, H: int, W: int, sy: int, sx: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame x and y of the rays through the sampled pixel grid,
+    flattened row-major (the z component is 1)."""
+    u = np.arange(sx // 2, W, sx) * (cam_w / W)
+    v = np.arange(sy // 2, H, sy) * (cam_h / H)
+    dx = np.broadcast_to((u - K.cx) / K.fx, (len(v), len(u))).reshape(-1)
+    dy = np.broadcast_to(((v - K.cy) / K.fy)[:, None], (len(v), len(u))).reshape(-1)
+    dx.setflags(write=False)
+    dy.setflags(write=False)
+    return dx, dy
 
 
 def _grid_steps(camera: Camera, H: int, W: int, step: int) -> tuple[int, int]:
