@@ -73,6 +73,7 @@ class Needs:
     instance: bool = True           # also the landmarks' visible pixel counts and amodal areas
     rows: np.ndarray | None = None  # (H,) nonzero: render this row
     read_rows: np.ndarray | None = None   # (H,) nonzero: depth and road are read on this row (None: every row)
+    views: bool = True              # the landmark and region views (False: a frame read for its pixels only)
 
 
 ALL = Needs()
@@ -218,7 +219,7 @@ class Renderer:
         R = np.ascontiguousarray(pose.R)
         C = np.ascontiguousarray(pose.C)
         H, W = cam.height, cam.width
-        polys = [self._region_polygon(r, R, C) for r in scene.regions]
+        polys = [self._region_polygon(r, R, C) for r in scene.regions] if needs.views else []
         if needs.rows is None:
             rows = np.ones(H, np.uint8)
         else:
@@ -255,6 +256,8 @@ class Renderer:
         if self.appearance is not None and needs.rgb:    # shading reads depth and road: whole rows when rgb is read
             seed = zlib.crc32(f"{x:.2f},{y:.2f},{h:.3f}".encode())      # rain streaks: per pose, so replays match
             rgb[:] = apply_appearance(rgb, depth, road, self.appearance, cam.spec.fov_deg, seed, x)
+        if not needs.views:
+            return Frame(rgb, depth, road, instance, [], [], K, pose, (x, y, h))
         landmarks = [self._landmark_view(lm, bbox[lm.index], int(amodal[lm.index]),
                                          int(counts[lm.instance_id]) if want_inst else -1, pose)
                      for lm in scene.landmarks]

@@ -236,7 +236,7 @@ def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
     prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if ep.pview is None else \
         ep.pview.render(scene, ego, movers)
     present = frame.present_regions
-    gt_polys = [p for r in present for p in r.visible_polygons()]
+    gt_polys = [p for r in present for p in r.visible_polygons()] if policy.requirements.ground_truth else []
     sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
                         pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
                         min((r.distance_m for r in present), default=None),

@@ -73,7 +73,7 @@ class PolicyView:
                                  appearance=appearance)
         shaded = shading or self.renderer.appearance is not None   # shading reads depth and road
         self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth) or shaded, road=bool(req.road) or shaded,
-                           instance=False)
+                           instance=False, views=False)
 
     def render(self, scene, ego, movers) -> tuple:
         """(rgb, depth, road) at the policy's resolution (buffers it did not declare are stale)."""

@@ -66,7 +66,7 @@ def score(pred, gt_mask: np.ndarray, gt_exists: bool) -> dict:
     if pred_exists:
         iou, inter, union = mask_iou(mask, gt_mask)
     else:
-        iou, inter, union = 0.0, 0, int(gt_mask.sum())
+        iou, inter, union = 0.0, 0, int(np.count_nonzero(gt_mask))
     outcome = existence_outcome(bool(gt_exists), pred_exists)
     if outcome != "TP":
         iou = 0.0

@@ -93,7 +93,7 @@ def mask_iou(pred_mask: np.ndarray, gt_mask: np.ndarray) -> tuple[float, int, in
     if pred.shape != gt.shape:
         raise ValueError(f"mask shapes differ: {pred.shape} vs {gt.shape}")
     inter = int(np.count_nonzero(pred & gt))
-    union = int(np.count_nonzero(pred | gt))
+    union = int(np.count_nonzero(pred)) + int(np.count_nonzero(gt)) - inter   # |pred | gt|, one array op fewer
     return (inter / union if union else 0.0), inter, union
 
 

@@ -103,3 +103,15 @@ def test_read_rows_ignored_when_the_appearance_shades_from_depth():
     a = full.render(scene, (0.0, 1.75, 0.0))
     b = part.render(scene, (0.0, 1.75, 0.0), needs=Needs(instance=False, read_rows=read))
     assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth) and np.array_equal(a.road, b.road)
+
+
+def test_a_frame_without_views_has_the_same_pixels_and_no_landmark_or_region_views():
+    scene = _scene()
+    r = Renderer(CameraSpec(width=320, height=180))
+    ego = (scene.ego_start[0] + 4.0, scene.ego_start[1], 0.03)
+    movers = [Mover(scene.ego_start[0] + 15.0, scene.ego_start[1], 0.0)]
+    full = r.render(scene, ego, movers, needs=Needs(instance=False))
+    bare = r.render(scene, ego, movers, needs=Needs(instance=False, views=False))
+    assert full.landmarks and full.regions and not bare.landmarks and not bare.regions
+    for name in ("rgb", "depth", "road"):
+        assert np.array_equal(getattr(full, name), getattr(bare, name)), name
