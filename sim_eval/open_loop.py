@@ -39,6 +39,10 @@ SUMMARY_KEYS = ("msIoU", "P@0.1", "P@0.2", "accuracy", "gIoU", "cIoU", "N-acc", 
                 "by_type", "ms_per_sample")
 
 
+def _sized(buf: np.ndarray | None, w: int, h: int) -> bool:
+    return buf is not None and buf.shape[:2] == (int(h), int(w))
+
+
 def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, float, float]:
     """The observation a policy asked for, and the factors that map its pixel
     coordinates back to the sample's resolution."""
@@ -49,12 +53,15 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
     sx = sy = 1.0
     if req.resolution is not None and tuple(req.resolution) != (W, H):
         w, h = req.resolution
-        rgb = resize_area(rgb, (w, h))      # cv2's INTER_AREA, byte for byte
+        # a buffer already at the policy's size (the closed loop's native policy view) is passed as a copy
+        rgb = rgb.copy() if _sized(rgb, w, h) else resize_area(rgb, (w, h))   # cv2's INTER_AREA, byte for byte
         if depth is not None:
-            depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+            depth = depth.copy() if _sized(depth, w, h) else \
+                cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if road is not None:
-            road = cv2.resize(np.ascontiguousarray(road, np.bool_).view(np.uint8), (w, h),
-                              interpolation=cv2.INTER_NEAREST).view(np.bool_)   # 0/1 bytes, no copies
+            road = road.copy() if _sized(road, w, h) else \
+                cv2.resize(np.ascontiguousarray(road, np.bool_).view(np.uint8), (w, h),
+                           interpolation=cv2.INTER_NEAREST).view(np.bool_)   # 0/1 bytes, no copies
         cam = replace(cam, width=w, height=h)
         sx, sy = W / w, H / h
     gt = None

@@ -112,9 +112,11 @@ def validate_polygon(polygon: ArrayLike) -> str | None:
     return "self_intersecting" if _self_intersects(pts) else None
 
 
-def _fill_even_odd(pts: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Even-odd scanline fill of one polygon, sampled at pixel centres (half-open)."""
-    mask = np.zeros((height, width), dtype=bool)
+def _fill_even_odd(pts: np.ndarray, height: int, width: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Even-odd scanline fill of one polygon, sampled at pixel centres (half-open);
+    with `out` (bool, height x width) the fill is OR-ed into it (no full-frame
+    mask of its own) and `out` returned."""
+    mask = np.zeros((height, width), dtype=bool) if out is None else out
     p0, p1 = pts, np.roll(pts, -1, axis=0)
     y0, y1 = p0[:, 1], p1[:, 1]
     # Rows r whose centre r + 0.5 lies in [min(y0, y1), max(y0, y1)).
@@ -138,7 +140,11 @@ def _fill_even_odd(pts: np.ndarray, height: int, width: int) -> np.ndarray:
     diff = np.zeros((r_hi - r_lo, width + 1), dtype=np.int32)
     np.add.at(diff, (r - r_lo, c0), 1)
     np.add.at(diff, (r - r_lo, c1), -1)
-    mask[r_lo:r_hi] = np.cumsum(diff[:, :width], axis=1) > 0
+    inside = np.cumsum(diff[:, :width], axis=1) > 0
+    if out is None:
+        mask[r_lo:r_hi] = inside
+    else:
+        mask[r_lo:r_hi] |= inside
     return mask
 
 
@@ -162,5 +168,5 @@ def rasterize_polygons(
         if pts is None:
             invalid.append(f"{i}:{reason}")
         elif height and width:
-            mask |= _fill_even_odd(pts, height, width)
+            _fill_even_odd(pts, height, width, out=mask)
     return mask, invalid

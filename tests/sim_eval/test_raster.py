@@ -194,3 +194,16 @@ def test_empty_inputs() -> None:
     assert mask.shape == (0, 0)
     with pytest.raises(TypeError):
         rasterize_polygons(rect(0, 0, 5, 5), H, W)
+
+
+def test_union_of_overlapping_polygons_is_the_or_of_their_single_fills() -> None:
+    from sim_eval.metrics.raster import _fill_even_odd
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        polys = [rng.uniform(-10, 70, size=(int(rng.integers(3, 8)), 2)) for _ in range(int(rng.integers(1, 4)))]
+        mask, bad = rasterize_polygons(polys, 48, 64)
+        ref = np.zeros((48, 64), bool)
+        for p in polys:
+            ref |= _fill_even_odd(p, 48, 64)
+        assert not bad and np.array_equal(mask, ref)
+        assert mask.any()
