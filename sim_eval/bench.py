@@ -112,7 +112,7 @@ def _stress_costs(out: dict, scene, states, cam, frames: int) -> None:
 
 
 def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: int | None = None,
-               checkpoint: str | None = None, warmup: bool = True, native_view: bool = False) -> dict:
+               checkpoint: str | None = None, warmup: bool = True, native_view: bool = True) -> dict:
     """Closed-loop throughput of each policy on a suite, in one run, and where
     the time goes: per-phase milliseconds and shares of the episode wall time
     (sim, render, policy, control, scoring, io). A warm-up episode per policy
@@ -152,7 +152,7 @@ def bench_loop(policies=("oracle", "gennav"), suite: str = "smoke", episodes: in
 
 def bench_loop_scaling(policy_name: str = "gennav", suite: str = "smoke", episodes: int | None = None,
                        checkpoint: str | None = None, workers=(1, 2), backend: str = "both",
-                       address: str | None = None, native_view: bool = False) -> dict:
+                       address: str | None = None, native_view: bool = True) -> dict:
     """Closed-loop episodes/min per worker count, on local processes and/or Ray.
 
     Start-up is reported apart and not counted in episodes_per_min: for local,

@@ -51,7 +51,7 @@ class LoopConfig:
     controller: ControllerConfig = ControllerConfig()
     pass_margin_m: float = 15.0      # a decline ends once the ego is this far past every landmark
     stress: tuple = ()               # stress conditions (canonical NAME[:SEVERITY]) on what the policy receives
-    render_at_policy_resolution: bool = False   # opt-in, changes the policy's input: frame_needs.PolicyView
+    render_at_policy_resolution: bool = True    # the policy's frame rendered at its resolution: frame_needs.PolicyView
 
     def __post_init__(self) -> None:
         """Checked where it enters (the CLI checks the flags first): a bad value is a ConfigError."""

@@ -129,7 +129,11 @@ def describe_policy(policy) -> dict:
     return d
 
 
-def closed_identity(pol: dict, cfg, suite: str | None = None) -> RunIdentity:
+def closed_identity(pol: dict, cfg, suite: str | None = None, view_matters: bool = True) -> RunIdentity:
+    """`view_matters`: the policy may get a policy view (it declares a
+    resolution and reads no ground truth); the view is recorded only then, and
+    only when native (a resized run has the identity of runs made before the
+    option existed)."""
     from envs.config import to_dict
     res = f"{cfg.camera_width}x{cfg.camera_height}" if cfg.camera_width and cfg.camera_height else None
     return RunIdentity(CLOSED, pol["policy"], pol["policy_config"], pol["checkpoint_sha256"], suite=suite,
@@ -137,7 +141,7 @@ def closed_identity(pol: dict, cfg, suite: str | None = None) -> RunIdentity:
                        loop={"ground_every": cfg.ground_every, "policy_timeout_s": cfg.policy_timeout_s,
                              "pass_margin_m": cfg.pass_margin_m,
                              **({"render_at_policy_resolution": True}
-                                if getattr(cfg, "render_at_policy_resolution", False) else {})},
+                                if view_matters and getattr(cfg, "render_at_policy_resolution", False) else {})},
                        stress=tuple(getattr(cfg, "stress", ())), sim_eval_version=sim_eval_version())
 
 

@@ -206,6 +206,7 @@ class Worker:
         if self.policy is not None:
             self.info.update(policy=self.policy.name,
                              reads_ground_truth=bool(self.policy.requirements.ground_truth),
+                             declares_resolution=self.policy.requirements.resolution is not None,
                              describe=_describe(self.policy))   # for the run identity (sim_eval.runid)
 
     def run(self, payload):

@@ -278,7 +278,7 @@ class ProcessBackend:
         kind = msg[0]
         if kind == "ready":
             s.ready, s.info = True, msg[1]
-            for k in ("policy", "reads_ground_truth", "describe"):
+            for k in ("policy", "reads_ground_truth", "declares_resolution", "describe"):
                 if k in s.info:
                     self.info[k] = s.info[k]
         elif kind == "init_error":

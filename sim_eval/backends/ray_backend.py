@@ -179,7 +179,7 @@ class RayBackend:
         if "error" in info:
             raise BackendError(f"worker could not start: {info['error']}")
         a.ready, a.info = True, info
-        for k in ("policy", "reads_ground_truth", "describe"):
+        for k in ("policy", "reads_ground_truth", "declares_resolution", "describe"):
             if k in info:
                 self.info[k] = info[k]
         return True

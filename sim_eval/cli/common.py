@@ -196,15 +196,15 @@ POLICY_VIEWS = ("resized", "native")
 
 
 def add_policy_view_arg(parser) -> None:
-    parser.add_argument("--policy-view", choices=POLICY_VIEWS, default="resized",
-                        help="closed loop: how a policy that declares another resolution gets its frame: resized "
-                             "(the scenario's frame area-resized, default) or native (rendered at its resolution "
-                             "by a second camera); see docs/closed-loop.md")
+    parser.add_argument("--policy-view", choices=POLICY_VIEWS, default=None,
+                        help="closed loop: how a policy that declares another resolution gets its frame: native "
+                             "(rendered at its resolution by a second camera, default) or resized (the scenario's "
+                             "frame area-resized, the default before 2026-12-18); see docs/closed-loop.md")
 
 
 def native_view(args) -> bool:
-    """`--policy-view native`: LoopConfig.render_at_policy_resolution."""
-    return getattr(args, "policy_view", "resized") == "native"
+    """`--policy-view` (default native): LoopConfig.render_at_policy_resolution."""
+    return (getattr(args, "policy_view", None) or "native") == "native"
 
 
 # -- output -----------------------------------------------------------------------

@@ -15,9 +15,9 @@ def _cmd_stress(args) -> int:
     from sim_eval.stress.conditions import parse_condition_list
     from sim_eval.stress.robustness import format_markdown, run_stress
     conds = parse_condition_list(args.conditions) or None      # bad names: one line, before any work
-    if native_view(args) and args.suite is None:
-        raise UserError("--policy-view native: closed loop only (--suite); open-loop samples are rendered at "
-                        "--resolution already")
+    if args.policy_view is not None and args.suite is None:
+        raise UserError(f"--policy-view {args.policy_view}: closed loop only (--suite); open-loop samples are "
+                        "rendered at --resolution already")
     policy = build_policy(args)
     getattr(policy, "health_check", lambda: None)()
     cfg = LoopConfig(ground_every=args.ground_every, controller=controller_config(args),

@@ -39,9 +39,11 @@ def test_policy_gets_its_resolution_rendered_directly():
 
 def test_the_option_is_part_of_the_run_identity():
     pol = {"policy": "x", "policy_config": None, "checkpoint_sha256": None}
-    a = closed_identity(pol, LoopConfig())
-    b = closed_identity(pol, LoopConfig(render_at_policy_resolution=True))
-    assert a != b and a == closed_identity(pol, LoopConfig())
+    a = closed_identity(pol, LoopConfig(render_at_policy_resolution=False))
+    b = closed_identity(pol, LoopConfig())                  # native, the default
+    assert a != b and b == closed_identity(pol, LoopConfig(render_at_policy_resolution=True))
+    assert "render_at_policy_resolution" not in a.loop      # resized: the identity of runs made before the default changed
+    assert b.loop["render_at_policy_resolution"] is True
 
 
 class _Seen(Policy):
@@ -121,16 +123,38 @@ def test_native_view_camera_is_the_drawn_camera_at_the_policy_resolution(monkeyp
     assert made[0].renderer.camera.spec == replace(spec.camera, width=160, height=90, **drawn)
 
 
+def _loop_identity(d) -> dict:
+    return json.loads((d / "run.json").read_text())["identity"]["loop"]
+
+
 def test_policy_view_flag_reaches_the_loop_and_resume_refuses_the_other_view(tmp_path, capsys):
     out = str(tmp_path / "r")
-    args = ["run", "--suite", "smoke", "--policy", "oracle", "--out", out, "--episodes", "1", "--no-report", "--quiet"]
-    assert main(args) == 0
-    assert "render_at_policy_resolution" not in json.dumps(json.loads((tmp_path / "r" / "run.json").read_text()))
-    assert main(args + ["--resume", "--policy-view", "native"]) == 2
+    args = ["run", "--suite", "smoke", "--policy", "gennav", "--out", out, "--episodes", "1", "--no-report", "--quiet"]
+    assert main(args) == 0                                  # the default view: native
+    assert _loop_identity(tmp_path / "r")["render_at_policy_resolution"] is True
+    assert main(args + ["--resume", "--policy-view", "resized"]) == 2
     assert "another run: loop differs" in capsys.readouterr().err
+    assert main(args + ["--resume", "--policy-view", "native"]) == 0
+    old = str(tmp_path / "old")
+    old_args = ["run", "--suite", "smoke", "--policy", "gennav", "--out", old, "--episodes", "1", "--no-report",
+                "--quiet"]
+    assert main(old_args + ["--policy-view", "resized"]) == 0
+    assert "render_at_policy_resolution" not in _loop_identity(tmp_path / "old")   # as every run made before
+    assert main(old_args + ["--resume"]) == 2                # a resized run needs the flag to resume
     with pytest.raises(SystemExit) as e:
         main(args + ["--policy-view", "sharp"])
     assert e.value.code == 2
+
+
+def test_a_policy_that_gets_no_view_has_the_same_identity_with_either(tmp_path):
+    """The oracle reads ground truth at the scenario's resolution: the view
+    does not reach it, so its runs resume across the default's change."""
+    base = ["run", "--suite", "smoke", "--policy", "oracle", "--episodes", "1", "--no-report", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    assert main(base + ["--out", str(tmp_path / "b"), "--policy-view", "resized"]) == 0
+    assert _loop_identity(tmp_path / "a") == _loop_identity(tmp_path / "b")
+    assert "render_at_policy_resolution" not in _loop_identity(tmp_path / "a")
+    assert main(base + ["--out", str(tmp_path / "b"), "--resume"]) == 0
 
 
 def test_stress_open_loop_refuses_the_native_view(tmp_path, capsys):
@@ -149,14 +173,14 @@ def test_bench_loop_runs_the_view_asked_for(monkeypatch):
         seen.append(cfg.render_at_policy_resolution)
         return real(*a, cfg=cfg, **kw)
     monkeypatch.setattr(run_mod, "run_suite", spy)
-    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False, native_view=True)["policy_view"] == "native"
-    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False)["policy_view"] == "resized"
-    assert seen == [True, False]
+    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False, native_view=False)["policy_view"] == "resized"
+    assert bench_loop(("oracle",), "smoke", episodes=1, warmup=False)["policy_view"] == "native"
+    assert seen == [False, True]
 
 
 def test_stress_closed_loop_runs_with_the_native_view(tmp_path):
     out = tmp_path / "s"
-    assert main(["stress", "--policy", "oracle", "--suite", "smoke", "--episodes", "1", "--conditions", "night:1",
+    assert main(["stress", "--policy", "gennav", "--suite", "smoke", "--episodes", "1", "--conditions", "night:1",
                  "--out", str(out), "--policy-view", "native", "--quiet"]) == 0
     ids = [json.loads(p.read_text())["identity"]["loop"] for p in sorted((out / "runs").glob("*/run.json"))]
     assert len(ids) == 2 and all(i.get("render_at_policy_resolution") is True for i in ids)
