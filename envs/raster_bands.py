@@ -7,7 +7,9 @@ faces are set up once (camera transform, near clip, projection, plane), then
 each band of `BAND` rows is initialised, rasterised and resolved while it is
 in cache. The per-pixel arithmetic and the order in which faces reach a pixel
 are those of `envs.raster`, so every output pixel is identical; rows not
-asked for (`rows[r] == 0`) are left as they were.
+asked for (`rows[r] == 0`) are left as they were. `rows[r] = s > 1` renders
+the row's every s-th column from s // 2 only (a sampled grid, e.g. the goal
+controller's obstacle points), the other columns left as they were.
 """
 from __future__ import annotations
 
@@ -130,14 +132,24 @@ def setup_faces(verts, fptr, fflags, fobj, R, C, fx, fy, cx, cy, near, far, widt
 
 
 @njit(cache=True, nogil=True)
+def _first_column(c0, st):
+    """The first column >= c0 of a row rendered every `st`-th column from st // 2."""
+    if st == 1:
+        return c0
+    return c0 + (st // 2 - c0) % st
+
+
+@njit(cache=True, nogil=True)
 def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, span, fsurf, fflags, fobj,
           ids, invz, stamp, amodal, want_amodal):
-    """Background and faces on rows [b0, b1) that `rows` asks for."""
+    """Background and faces on rows [b0, b1) that `rows` asks for (on the
+    columns their value asks for)."""
     h = -C[2]
     width = ids.shape[1]
     rx = R[0, 2] / fx          # a rolled camera: the ground's inverse depth also varies along the row
     for r in range(b0, b1):
-        if rows[r] == 0:
+        st = rows[r]
+        if st == 0:
             continue
         yb = (r + 0.5 - cy) / fy
         dz = R[1, 2] * yb + R[2, 2]
@@ -148,13 +160,13 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
             else:
                 val = 0.0
                 sid0 = SKY
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 ids[r, c] = sid0
                 invz[r, c] = val
                 if want_amodal:
                     stamp[r, c] = 0
         else:
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 dzc = dz + rx * (c + 0.5 - cx)
                 if dzc > 1e-9 and h > 0:
                     ids[r, c] = TERRAIN
@@ -175,10 +187,11 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
         sid = fsurf[f]
         if (fflags[f] & FLAG_GROUND) != 0:
             for r in range(r0, r1 + 1):
-                if rows[r] == 0:
+                st = rows[r]
+                if st == 0:
                     continue
                 c0, c1 = _row_span(poly, m, r + 0.5, width)
-                for c in range(c0, c1 + 1):
+                for c in range(_first_column(c0, st), c1 + 1, st):
                     ids[r, c] = sid
             continue
         A = plane[j, 0]
@@ -188,17 +201,18 @@ def _band(b0, b1, rows, R, C, fx, fy, cx, cy, k, uv, fuv, face, plane, clamp, sp
         izmax32 = clamp[j, 1]
         ob = fobj[f]
         for r in range(r0, r1 + 1):
-            if rows[r] == 0:
+            st = rows[r]
+            if st == 0:
                 continue
             y = r + 0.5
             c0, c1 = _row_span(poly, m, y, width)
             row0 = B * y + K
-            if want_amodal and ob >= 0:
+            if want_amodal and ob >= 0:       # whole rows only (the instance buffer is asked for with rows=None)
                 for c in range(c0, c1 + 1):
                     if stamp[r, c] != ob + 1:
                         stamp[r, c] = ob + 1
                         amodal[ob] += 1
-            for c in range(c0, c1 + 1):
+            for c in range(_first_column(c0, st), c1 + 1, st):
                 v = np.float32(A * (c + 0.5) + row0)
                 if v < izmin32:
                     v = izmin32
@@ -218,26 +232,27 @@ def _resolve_rows(b0, b1, rows, read, ids, invz, scolor, sinst, sroad, sky_rows,
     width = ids.shape[1]
     pal = scolor.copy()              # the sky's colour varies per row: entry SKY set per row
     for r in range(b0, b1):
-        if rows[r] == 0:
+        st = rows[r]
+        if st == 0:
             continue
         if want_depth and read[r] != 0:
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 z = invz[r, c]
                 depth[r, c] = 1.0 / z if z > 0 else np.inf
         if want_road and read[r] != 0:
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 road[r, c] = sroad[ids[r, c]] != 0
         if want_rgb:
             pal[SKY, 0] = sky_rows[r, 0]
             pal[SKY, 1] = sky_rows[r, 1]
             pal[SKY, 2] = sky_rows[r, 2]
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 s = ids[r, c]
                 rgb[r, c, 0] = pal[s, 0]
                 rgb[r, c, 1] = pal[s, 1]
                 rgb[r, c, 2] = pal[s, 2]
         if want_inst:
-            for c in range(width):
+            for c in range(st // 2, width, st):
                 kk = sinst[ids[r, c]]
                 inst[r, c] = kk
                 if kk > 0:

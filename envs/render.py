@@ -71,7 +71,7 @@ class Needs:
     depth: bool = True
     road: bool = True
     instance: bool = True           # also the landmarks' visible pixel counts and amodal areas
-    rows: np.ndarray | None = None  # (H,) nonzero: render this row
+    rows: np.ndarray | None = None  # (H,) s > 0: render this row (s > 1: only its every s-th column from s // 2)
     read_rows: np.ndarray | None = None   # (H,) nonzero: depth and road are read on this row (None: every row)
     views: bool = True              # the landmark and region views (False: a frame read for its pixels only)
 
@@ -156,6 +156,15 @@ class Frame:
         return self._gt
 
 
+def merge_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rows asked for by either of two `Needs.rows`-style arrays: a row is
+    whole (1) if either asks for it whole or they sample other columns, else
+    the one grid both (or the one) ask for."""
+    a, b = np.asarray(a, np.uint8), np.asarray(b, np.uint8)
+    same = (a == b) | (b == 0)
+    return np.where(same, a, np.where(a == 0, b, 1)).astype(np.uint8)
+
+
 class Renderer:
     """Renders scenes through one camera configuration."""
 
@@ -232,7 +241,7 @@ class Renderer:
             read = np.asarray(needs.read_rows, dtype=np.uint8).copy()
             for poly in polys:
                 raster_bands.polygon_rows(poly, H, read)
-            rows = rows | read
+            rows = merge_rows(rows, read)
         want_inst = bool(needs.instance and needs.rows is None)
         setup = raster_bands.setup_faces(verts, fptr, fflags, fobj, R, C, K.fx, K.fy, K.cx, K.cy, NEAR_M, FAR_M,
                                          W, H, bbox)

@@ -79,11 +79,13 @@ def _grid_steps(camera: Camera, H: int, W: int, step: int) -> tuple[int, int]:
 
 
 def obstacle_rows(camera: Camera, H: int, W: int, step: int = 6) -> np.ndarray:
-    """(H,) uint8, 1 on the depth rows `obstacle_points` reads (the rest may be
-    left unrendered)."""
+    """(H,) uint8: on the depth rows `obstacle_points` reads, its column step
+    sx (it reads every sx-th column from sx // 2; 1: every column), 0 on the
+    rows it does not read: the renderer's `Needs.rows` (the rest of the frame
+    may be left unrendered)."""
     rows = np.zeros(H, np.uint8)
-    sy, _ = _grid_steps(camera, H, W, step)
-    rows[sy // 2:H:sy] = 1
+    sy, sx = _grid_steps(camera, H, W, step)
+    rows[sy // 2:H:sy] = min(sx, 255)
     return rows
 
 

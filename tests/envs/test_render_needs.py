@@ -115,3 +115,26 @@ def test_a_frame_without_views_has_the_same_pixels_and_no_landmark_or_region_vie
     assert full.landmarks and full.regions and not bare.landmarks and not bare.regions
     for name in ("rgb", "depth", "road"):
         assert np.array_equal(getattr(full, name), getattr(bare, name)), name
+
+
+def test_rows_sampled_every_sth_column_are_exact_there_and_region_rows_whole():
+    from envs.render import merge_rows
+    scene = _scene()
+    cam = CameraSpec(width=320, height=180)
+    ego = (scene.ego_start[0] + 3.0, scene.ego_start[1], 0.02)
+    movers = [Mover(scene.ego_start[0] + 12.0, scene.ego_start[1], 0.0)]
+    full = Renderer(cam).render(scene, ego, movers, needs=Needs(instance=False))
+    rows = np.zeros(180, np.uint8)
+    rows[3::6] = 6
+    r = Renderer(cam)
+    bare = r.render(scene, ego, movers, needs=Needs(rgb=False, instance=False, rows=rows, views=False))
+    assert np.array_equal(bare.depth[3::6, 3::6], full.depth[3::6, 3::6])
+    assert np.array_equal(bare.road[3::6, 3::6], full.road[3::6, 3::6])
+    assert not np.array_equal(bare.depth[3::6], full.depth[3::6])      # the other columns were not rendered
+    # with the region views: the regions' rows are whole, their masks exact
+    got = r.render(scene, ego, movers, needs=Needs(rgb=False, instance=False, rows=rows))
+    for a, b in zip(got.regions, full.regions):
+        assert np.array_equal(a.mask_visible, b.mask_visible) and a.present == b.present
+    assert any(reg.visible_px > 0 for reg in got.regions)
+    a, b = np.array([0, 6, 6, 0, 1, 6, 4]), np.array([0, 0, 6, 6, 6, 1, 6])
+    assert merge_rows(a, b).tolist() == [0, 6, 6, 6, 1, 1, 1]

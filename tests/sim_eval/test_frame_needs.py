@@ -29,10 +29,10 @@ def test_loop_needs_read_rows():
     gennav = Requirements(rgb=True, depth=True, road=True, resolution=(640, 360))
     n = loop_needs(gennav, ctrl, 900, 1600)
     assert n.rows is None and n.rgb
-    assert np.array_equal(n.read_rows, np.maximum(ctrl_rows, nearest_rows(900, 1600, 360, 640)))
+    assert np.array_equal(n.read_rows, np.maximum(ctrl_rows != 0, nearest_rows(900, 1600, 360, 640)))
     assert 360 <= n.read_rows.sum() < 900
     rgb_only = loop_needs(Requirements(rgb=True, resolution=(640, 360)), ctrl, 900, 1600)
-    assert np.array_equal(rgb_only.read_rows, ctrl_rows)
+    assert np.array_equal(rgb_only.read_rows, ctrl_rows != 0)
     assert loop_needs(gennav, ctrl, 900, 1600, whole_buffers=True).read_rows is None     # stress
     assert loop_needs(Requirements(rgb=True, depth=True, resolution=(1600, 900)), ctrl, 900, 1600).read_rows is None
     assert loop_needs(Requirements(rgb=True, depth=True), ctrl, 900, 1600).read_rows is None
