@@ -56,20 +56,21 @@ def loop_needs(req: Requirements, ctrl: GoalController, height: int, width: int,
 
 
 class PolicyView:
-    """Opt-in (`LoopConfig.render_at_policy_resolution`, `--policy-view
+    """The default (`LoopConfig.render_at_policy_resolution`, `--policy-view
     native`): the policy's declared buffers rendered directly at its declared
-    resolution by a second camera (the episode's, drawn one included), instead
-    of the full frame resized. The ground truth and the controller's depth
-    stay at the scenario's resolution; the policy's input pixels differ from
-    the resized ones (edges, thin lines), so its answers, and the frame
-    scores, may differ: not the default. The scene's `appearance` shades it
+    resolution by a second camera (the episode's, drawn one included), as the
+    benchmark's samples are, instead of the full frame area-resized (`resized`).
+    The ground truth and the controller's depth stay at the scenario's
+    resolution; the policy's input pixels differ from the resized ones (edges,
+    thin lines), so its answers, and the frame scores, may differ from a
+    resized run's. The scene's `appearance` shades it
     as it shades the main frame; `shading` (a stress appearance, applied
     later from depth and road) renders those buffers too."""
 
     def __init__(self, camera: CameraSpec, req: Requirements, appearance: Appearance | None = None,
                  shading: bool = False):
         w, h = req.resolution
-        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=True,
+        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=False,
                                  appearance=appearance)
         shaded = shading or self.renderer.appearance is not None   # shading reads depth and road
         self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth) or shaded, road=bool(req.road) or shaded,

@@ -53,13 +53,13 @@ def make_observation(sample: EvalSample, policy: Policy) -> tuple[Observation, f
     sx = sy = 1.0
     if req.resolution is not None and tuple(req.resolution) != (W, H):
         w, h = req.resolution
-        # a buffer already at the policy's size (the closed loop's native policy view) is passed as a copy
-        rgb = rgb.copy() if _sized(rgb, w, h) else resize_area(rgb, (w, h))   # cv2's INTER_AREA, byte for byte
+        # a buffer already at the policy's size (the closed loop's native view, fresh arrays each frame) as is
+        rgb = rgb if _sized(rgb, w, h) else resize_area(rgb, (w, h))   # cv2's INTER_AREA, byte for byte
         if depth is not None:
-            depth = depth.copy() if _sized(depth, w, h) else \
+            depth = depth if _sized(depth, w, h) else \
                 cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if road is not None:
-            road = road.copy() if _sized(road, w, h) else \
+            road = road if _sized(road, w, h) else \
                 cv2.resize(np.ascontiguousarray(road, np.bool_).view(np.uint8), (w, h),
                            interpolation=cv2.INTER_NEAREST).view(np.bool_)   # 0/1 bytes, no copies
         cam = replace(cam, width=w, height=h)
