@@ -11,6 +11,7 @@ import numpy as np
 from envs.camera import Camera
 
 CAR_LENGTH, CAR_WIDTH = 5.0, 2.0   # highway-env Vehicle.LENGTH / WIDTH
+BAND_SLACK_M = 1e-6                # obstacle_points' pre-filter: far above any rounding of the height
 
 
 def ground_polygon(camera: Camera, pose, poly_px: np.ndarray, max_range: float) -> np.ndarray | None:
@@ -50,11 +51,16 @@ def obstacle_points(camera: Camera, pose, depth: np.ndarray, max_range: float, s
         return np.zeros((0, 2))
     # the rays of the sampled pixels (in the camera's own resolution), as `Camera.pixel_rays` makes them
     dx, dy = _grid_directions(camera.K, camera.width, camera.height, H, W, sy, sx)
+    R = pose.R
+    # most sampled points are ground: a height from the same products summed in numpy (within ~1e-12 m
+    # of the matrix product's) leaves out those far outside the band; the rest get the exact rays
+    rough = pose.C[2] + (dx * R[0, 2] + dy * R[1, 2] + R[2, 2]) * z
+    ok &= (rough < -min_height + BAND_SLACK_M) & (rough > -max_height - BAND_SLACK_M)
     dirs = np.empty((int(np.count_nonzero(ok)), 3))
     dirs[:, 0] = dx[ok]
     dirs[:, 1] = dy[ok]
     dirs[:, 2] = 1.0
-    rays = dirs @ pose.R
+    rays = dirs @ R
     zk = z[ok]
     height = pose.C[2] + rays[:, 2] * zk
     keep = (height < -min_height) & (height > -max_height)
