@@ -104,7 +104,10 @@ class PolicyServer:
                     segment, reply = self._attach(ws, msg, offer is not None)
                     await ws.send(pack(reply))
                     continue
-                asyncio.ensure_future(self._answer(ws, msg))   # answers may overlap: ids pair them
+                if self.clients == 1:            # a lone client is lock-step: answer before reading on
+                    await self._answer(ws, msg)
+                else:
+                    asyncio.ensure_future(self._answer(ws, msg))   # answers may overlap: ids pair them
         except ConnectionClosed:
             pass
         finally:
@@ -145,7 +148,12 @@ class PolicyServer:
                     raise ProtocolError("infer_batch.obs must be a non-empty list")
                 obs = [decode_observation(o) for o in raw]
             t = time.perf_counter()
-            preds = await asyncio.gather(*(self._queue_call(o) for o in obs))
+            if self.clients == 1 and self._queue.empty() and len(obs) <= self.cfg.max_batch:   # no one to batch with
+                preds = self._predict_many(obs)
+                self.calls += len(obs)
+                self.batches += 1
+            else:
+                preds = await asyncio.gather(*(self._queue_call(o) for o in obs))
             timing = {"infer_ms": (time.perf_counter() - t) * 1000 / len(obs)}
             if kind == "infer":
                 reply = {"type": "prediction", "id": mid, "prediction": encode_prediction(preds[0]),
