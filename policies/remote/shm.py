@@ -17,6 +17,7 @@ import mmap
 import os
 import secrets
 import socket
+import sys
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -76,6 +77,9 @@ def _aligned(n: int) -> int:
 def needed_bytes(obs_maps: list[dict]) -> int:
     """Segment size that holds every array of these OBS maps."""
     return HEADER + sum(_aligned(v.nbytes) for o in obs_maps for v in o.values() if isinstance(v, np.ndarray))
+
+
+MAX_SPARE_ARRAYS = 16            # copies a server segment keeps for reuse (one per array of a call)
 
 
 class ClientSegment:
@@ -162,6 +166,7 @@ class ServerSegment:
             self.close()
             raise ProtocolError(f"shared-memory segment {name} is not the client's (size or nonce differ)")
         self.name, self.size = name, size
+        self._spare: dict = {}                    # (offset, dtype, shape) -> the last copy made there
 
     def resolve(self, ref: dict) -> np.ndarray:
         dtype, shape, offset = ref.get("dtype"), ref.get("shape"), ref.get("offset")
@@ -176,7 +181,20 @@ class ServerSegment:
                                 f"segment {self.name} ({self.size} bytes)")
         if nbytes == 0:
             return np.zeros(shape, dt)
-        return np.ndarray(shape, dt, buffer=self._map, offset=offset).copy()   # the policy may keep it
+        src = np.ndarray(shape, dt, buffer=self._map, offset=offset)
+        key = (offset, dtype, tuple(shape))
+        spare = self._spare.get(key)
+        # the policy may keep its arrays: the last call's copy is refilled only when nothing but this
+        # table holds it (it, this local and getrefcount's argument), else a fresh copy is made; a
+        # refilled copy saves the page faults of a fresh multi-MB array per call
+        if spare is not None and sys.getrefcount(spare) == 3:
+            np.copyto(spare, src)
+            return spare
+        out = src.copy()
+        if len(self._spare) >= MAX_SPARE_ARRAYS:     # a client that keeps changing its layout
+            self._spare.clear()
+        self._spare[key] = out
+        return out
 
     def close(self) -> None:
         try:

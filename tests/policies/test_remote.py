@@ -397,3 +397,26 @@ def test_serve_threads_limits_the_served_models_torch_threads():
         torch.set_num_threads(before)
     with pytest.raises(PolicyError, match="--threads 0: must be 1-1024"):
         ServerConfig(port=0, threads=0)
+
+
+def test_server_segment_refills_a_copy_only_when_nobody_kept_it():
+    """The server copies arrays out of the shared segment; the last call's copy
+    is reused only when the policy let go of it (a kept array never changes)."""
+    seg = shm.ClientSegment(1 << 20)
+    srv = shm.ServerSegment(seg.attach_message(1), 1 << 21)
+    try:
+        a = np.arange(12, dtype=np.float32).reshape(3, 4)
+        ref = seg.place({"depth": a})["depth"]
+        kept = srv.resolve(ref)                     # the policy keeps this one
+        assert np.array_equal(kept, a) and sys.getrefcount(kept) > 2
+        seg.place({"depth": a + 100})
+        second = srv.resolve(ref)
+        assert second is not kept and np.array_equal(kept, a) and np.array_equal(second, a + 100)
+        second_id = id(second)
+        del second                                  # the policy let go: its buffer is refilled
+        seg.place({"depth": a + 200})
+        third = srv.resolve(ref)
+        assert id(third) == second_id and np.array_equal(third, a + 200) and np.array_equal(kept, a)
+    finally:
+        srv.close()
+        seg.close()
