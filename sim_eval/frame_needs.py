@@ -70,6 +70,7 @@ class PolicyView:
     def __init__(self, camera: CameraSpec, req: Requirements, appearance: Appearance | None = None,
                  shading: bool = False):
         w, h = req.resolution
+        # fresh arrays per frame: they go to the policy as they are (no copy), and a policy may keep them
         self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=False,
                                  appearance=appearance)
         shaded = shading or self.renderer.appearance is not None   # shading reads depth and road
@@ -77,7 +78,7 @@ class PolicyView:
                            instance=False, views=False)
 
     def render(self, scene, ego, movers) -> tuple:
-        """(rgb, depth, road) at the policy's resolution (buffers it did not declare are stale)."""
+        """(rgb, depth, road) at the policy's resolution (buffers it did not declare are not rendered)."""
         f = self.renderer.render(scene, ego, movers, needs=self.needs)
         return f.rgb, f.depth, f.road
 
