@@ -19,7 +19,7 @@ from envs.appearance import Appearance, apply_appearance
 from envs.camera import NEAR_M, Camera, CameraPose, Intrinsics
 from envs.meshes import landmark_mesh
 from envs.scene import Scene
-from envs.scene_geometry import flatten, mesh_part, static_geometry, surfaces
+from envs.scene_geometry import concat, flatten, mesh_part, static_geometry
 from envs.spec import CameraSpec
 
 FAR_M = 400.0
@@ -208,18 +208,12 @@ class Renderer:
         if movers:
             parts = [mesh_part(landmark_mesh(m.category, m.color), m.x, m.y, m.heading, -1,
                                 MOVER_INSTANCE_BASE + j) for j, m in enumerate(movers)]
-            dyn = flatten(parts)
-            verts = np.concatenate([geo.verts, dyn.verts])
-            fptr = np.concatenate([geo.fptr[:-1], dyn.fptr + geo.fptr[-1]]).astype(np.int32)
-            fflags = np.concatenate([geo.fflags, dyn.fflags])
-            fobj = np.concatenate([geo.fobj, dyn.fobj])
-            colors = np.concatenate([geo.colors, dyn.colors])
-            inst = np.concatenate([geo.inst, dyn.inst])
-            roadf = np.concatenate([geo.road, dyn.road])
+            frame_geo = concat([geo, flatten(parts)])
+            scolor, sinst, sroad, fsurf = frame_geo.surfaces()
         else:
-            verts, fptr, fflags, fobj = geo.verts, geo.fptr, geo.fflags, geo.fobj
-            colors, inst, roadf = geo.colors, geo.inst, geo.road
-        scolor, sinst, sroad, fsurf = surfaces(colors, inst, roadf) if movers else geo.surfaces()
+            frame_geo = geo
+            scolor, sinst, sroad, fsurf = geo.surfaces()
+        verts, fptr, fflags, fobj = frame_geo.verts, frame_geo.fptr, frame_geo.fflags, frame_geo.fobj
         n_obj = len(scene.landmarks)
         amodal = np.zeros(max(n_obj, 1), np.int64)
         bbox = np.empty((max(n_obj, 1), 4))

@@ -79,20 +79,14 @@ def flatten(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int,
                     np.repeat(np.array(col[2], np.int32), nfs), np.repeat(np.array(col[3], np.uint8), nfs), 0)
 
 
-def ground_part(poly: np.ndarray, color, road: bool):
-    """One ground patch as a `flatten` part (the reference for `ground_block`)."""
-    v = np.column_stack([poly, np.zeros(len(poly))])
-    return (v, np.array([0, len(poly)], np.int32), np.array([color], np.uint8), raster.FLAG_GROUND, -1, 0, road)
-
-
 def mesh_part(mesh: Mesh, x, y, heading, obj: int, inst: int):
     """A mesh placed at (x, y, heading) as a `flatten` part."""
     return (mesh.transformed(x, y, heading), mesh.fptr, mesh.colors, 0, obj, inst, False)
 
 
 def ground_block(ground) -> Geometry:
-    """Every ground patch in one step: the faces `flatten` makes of their
-    `ground_part`s."""
+    """Every ground patch in one step: the faces `flatten` makes of one part
+    per patch (tests compare the two)."""
     if not ground:
         return _empty()
     polys = [np.asarray(g.polygon, dtype=np.float64) for g in ground]
@@ -148,13 +142,13 @@ def concat(blocks: list[Geometry]) -> Geometry:
     for b in blocks:
         fptrs.append(b.fptr[:-1] + base)
         base += int(b.fptr[-1])
-    return Geometry(np.ascontiguousarray(np.concatenate([b.verts for b in blocks]), dtype=np.float64),
+
+    def cat(name, dtype):
+        return np.concatenate([getattr(b, name) for b in blocks]).astype(dtype, copy=False)
+    return Geometry(np.ascontiguousarray(cat("verts", np.float64)),
                     np.concatenate(fptrs + [np.array([base])]).astype(np.int32),
-                    np.concatenate([b.fflags for b in blocks]).astype(np.uint8),
-                    np.concatenate([b.fobj for b in blocks]).astype(np.int32),
-                    np.concatenate([b.colors for b in blocks]).astype(np.uint8),
-                    np.concatenate([b.inst for b in blocks]).astype(np.int32),
-                    np.concatenate([b.road for b in blocks]).astype(np.uint8), n_ground)
+                    cat("fflags", np.uint8), cat("fobj", np.int32), cat("colors", np.uint8), cat("inst", np.int32),
+                    cat("road", np.uint8), n_ground)
 
 
 def landmarks_block(landmarks) -> Geometry:

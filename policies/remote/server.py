@@ -150,8 +150,6 @@ class PolicyServer:
             t = time.perf_counter()
             if self.clients == 1 and self._queue.empty() and len(obs) <= self.cfg.max_batch:   # no one to batch with
                 preds = self._predict_many(obs)
-                self.calls += len(obs)
-                self.batches += 1
             else:
                 preds = await asyncio.gather(*(self._queue_call(o) for o in obs))
             timing = {"infer_ms": (time.perf_counter() - t) * 1000 / len(obs)}
@@ -200,8 +198,6 @@ class PolicyServer:
                     if not fut.done():
                         fut.set_exception(exc)
                 continue
-            self.calls += len(items)
-            self.batches += 1
             for (_, fut), p in zip(items, preds):
                 if not fut.done():
                     fut.set_result(p)
@@ -210,6 +206,8 @@ class PolicyServer:
         preds = self.policy.predict_batch(obs) if len(obs) > 1 else [self.policy.predict(obs[0])]
         if len(preds) != len(obs):
             raise RuntimeError(f"predict_batch returned {len(preds)} answers for {len(obs)} observations")
+        self.calls += len(obs)
+        self.batches += 1
         return preds
 
     # -- running --------------------------------------------------------------------------------

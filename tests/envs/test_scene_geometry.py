@@ -3,12 +3,19 @@ import pytest
 
 from envs.families import get_family
 from envs.meshes import box_mesh
-from envs.scene_geometry import (concat, flatten, ground_block, ground_part, landmarks_block, mesh_part,
-                                 props_block, static_geometry)
+from envs import raster
+from envs.scene_geometry import (concat, flatten, ground_block, landmarks_block, mesh_part, props_block,
+                                 static_geometry)
 from sim_eval.run import load_episodes
 from sim_eval.suites import suite_path
 
 FIELDS = ("verts", "fptr", "fflags", "fobj", "colors", "inst", "road")
+
+
+def ground_part(poly, color, road: bool):
+    """One ground patch as a `flatten` part."""
+    v = np.column_stack([poly, np.zeros(len(poly))])
+    return (v, np.array([0, len(poly)], np.int32), np.array([color], np.uint8), raster.FLAG_GROUND, -1, 0, road)
 
 
 def _per_part(scene):
