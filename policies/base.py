@@ -11,6 +11,7 @@ only those get it, and every table marks them.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,9 +89,22 @@ class Policy(ABC):
         """Called at the start of every closed-loop episode."""
 
     def predict(self, obs: Observation) -> Prediction:
+        return self._predict(self._visible(obs))
+
+    def submit(self, obs: Observation) -> Callable[[], Prediction]:
+        """Start one call; the returned function gives its answer. The closed
+        loop renders the frame's ground truth between the two, so a policy that
+        answers elsewhere (`remote`) computes while the simulator works. This
+        default answers here, in-process; the loop still waits for every answer
+        before it steps (lock-step: scores never depend on latency)."""
+        pred = self.predict(obs)
+        return lambda: pred
+
+    def _visible(self, obs: Observation) -> Observation:
+        """The observation without ground truth unless the policy declared it."""
         if self.requirements.ground_truth is False and obs.ground_truth is not None:
             obs = Observation(obs.instruction, obs.rgb, obs.camera, obs.depth, obs.road, None, obs.sample_id)
-        return self._predict(obs)
+        return obs
 
     def predict_batch(self, batch: list[Observation]) -> list[Prediction]:
         return [self.predict(o) for o in batch]

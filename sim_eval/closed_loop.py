@@ -71,11 +71,12 @@ def scenario_type(spec: ScenarioSpec) -> str:
     return "no-target" if n == 0 else ("single-target" if n == 1 else "multi-target")
 
 
-def _call(policy: Policy, obs, timeout: float, pool):
-    """The policy's answer within `timeout` seconds. In the main thread an
-    interval timer interrupts a hung call (torch's CPU kernels run at full
-    speed in the main thread, slower in a helper thread: docs/performance.md);
-    elsewhere a given thread pool enforces the timeout."""
+def _call(fn, timeout: float, pool, *args):
+    """`fn(*args)` (a policy's `submit`, or the answer it returned) within
+    `timeout` seconds. In the main thread an interval timer interrupts a hung
+    call (torch's CPU kernels run at full speed in the main thread, slower in a
+    helper thread: docs/performance.md); elsewhere a given thread pool enforces
+    the timeout."""
     import signal
     import threading
     if pool is None and timeout and threading.current_thread() is threading.main_thread() \
@@ -85,13 +86,13 @@ def _call(policy: Policy, obs, timeout: float, pool):
         old = signal.signal(signal.SIGALRM, _alarm)
         signal.setitimer(signal.ITIMER_REAL, timeout)
         try:
-            return policy.predict(obs)
+            return fn(*args)
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, old)
     if pool is None:
-        return policy.predict(obs)
-    fut = pool.submit(policy.predict, obs)
+        return fn(*args)
+    fut = pool.submit(fn, *args)
     try:
         return fut.result(timeout=timeout)
     except futures.TimeoutError:
@@ -229,26 +230,27 @@ def _pose(ep: _Episode) -> tuple[tuple[float, float, float], float]:
 
 def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
     """One grounding: render, ask the policy, score its answer against the
-    frame's ground truth, update the controller. False if the call raised."""
-    spec, policy, clock, scene = ep.spec, ep.policy, ep.clock, ep.scene
+    frame's ground truth, update the controller. False if the call raised.
+    A policy fed from its own view gets its call before the scenario's frame
+    is rendered (`Policy.submit`), so a remote policy computes meanwhile."""
+    spec, policy, clock, scene, cfg = ep.spec, ep.policy, ep.clock, ep.scene, ep.cfg
     movers = ep.env.unwrapped.movers()
-    frame = ep.renderer.render(scene, ego, movers, needs=ep.needs)
-    prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if ep.pview is None else \
-        ep.pview.render(scene, ego, movers)
-    present = frame.present_regions
-    gt_polys = [p for r in present for p in r.visible_polygons()] if policy.requirements.ground_truth else []
-    sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
-                        pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
-                        min((r.distance_m for r in present), default=None),
-                        amodal_polygons(frame) if policy.requirements.ground_truth else None)
-    if ep.stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
-        yaw_rate = _yaw_rate(ep.trajectory, ep.dt)
-        sample = ep.stressor.sample(sample, step, Motion(abs(speed), yaw_rate), ep.decoy, phase_m=ego[0])
-    obs, sx, sy = make_observation(sample, policy)
+    frame, submit_ms = None, 0.0
+    if ep.pview is not None and ep.stressor is None:   # the view alone makes the observation (no GT read)
+        obs = ep.pview.observation(spec.instruction, scene, ego, movers, f"{spec.id}@{step}")
+        sx, sy = ep.pview.scale
+    else:
+        frame, sample = _frame_sample(ep, step, ego, speed, movers)
+        obs, sx, sy = make_observation(sample, policy)
     clock.lap("render")
     ep.calls += 1
     try:
-        pred = _checked(_call(policy, obs, ep.cfg.policy_timeout_s, ep.pool))
+        answer = _call(policy.submit, cfg.policy_timeout_s, ep.pool, obs)
+        if frame is None:
+            submit_ms = clock.lap("policy")
+            frame = ep.renderer.render(scene, ego, movers, needs=ep.needs)
+            clock.lap("render")
+        pred = _checked(_call(answer, cfg.policy_timeout_s, ep.pool))
         if sx != 1.0 or sy != 1.0:
             pred = pred.scaled(sx, sy)
     except Exception as exc:
@@ -264,9 +266,10 @@ def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
         meta = pred.meta or {}
         ep.first_failure = ep.first_failure or (failed, str(meta.get("mllm_error") or meta.get("mllm_status")
                                                             or failed))
-    policy_ms = clock.lap("policy")
+    policy_ms = clock.lap("policy") + submit_ms      # the loop's wait for the policy, not the render between
     fields, _ = score(pred, frame.gt_mask, frame.frame_type != "no-target")
-    ep.frames.append(FrameRecord.scored(step, frame.frame_type, fields, pred.exist_prob, sample.distance_m,
+    distance = min((r.distance_m for r in frame.present_regions), default=None)
+    ep.frames.append(FrameRecord.scored(step, frame.frame_type, fields, pred.exist_prob, distance,
                                         policy_ms, row_polygons(pred.polygons), failed))
     if "server_ms" in (pred.meta or {}):      # a remote policy: the server's own time beside ours
         ep.frames[-1].server_ms = pred.meta["server_ms"]
@@ -277,6 +280,25 @@ def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
     if ctrl.state.goal is not None:
         ep.goal_trace.append([step, round(float(ctrl.state.goal.xy[0]), 3), round(float(ctrl.state.goal.xy[1]), 3)])
     return True
+
+
+def _frame_sample(ep: _Episode, step: int, ego, speed: float, movers) -> tuple:
+    """The scenario's frame and the sample the policy's observation is made
+    from (the frame itself, or the policy's view; stress conditions applied)."""
+    spec, policy, scene = ep.spec, ep.policy, ep.scene
+    frame = ep.renderer.render(scene, ego, movers, needs=ep.needs)
+    prgb, pdepth, proad = (frame.rgb, frame.depth, frame.road) if ep.pview is None else \
+        ep.pview.render(scene, ego, movers)
+    present = frame.present_regions
+    gt_polys = [p for r in present for p in r.visible_polygons()] if policy.requirements.ground_truth else []
+    sample = EvalSample(f"{spec.id}@{step}", frame.frame_type, spec.family, spec.instruction, prgb,
+                        pdepth, proad, frame.gt_mask, gt_polys, spec.camera,
+                        min((r.distance_m for r in present), default=None),
+                        amodal_polygons(frame) if policy.requirements.ground_truth else None)
+    if ep.stressor is not None:     # the policy's copy only: GT, depth and the controller's inputs stay exact
+        yaw_rate = _yaw_rate(ep.trajectory, ep.dt)
+        sample = ep.stressor.sample(sample, step, Motion(abs(speed), yaw_rate), ep.decoy, phase_m=ego[0])
+    return frame, sample
 
 
 def _control_step(ep: _Episode, step: int, ego, speed: float) -> bool:

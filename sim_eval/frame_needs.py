@@ -12,7 +12,7 @@ import numpy as np
 from envs.appearance import Appearance
 from envs.render import Needs, Renderer
 from envs.spec import CameraSpec
-from policies.base import Requirements
+from policies.base import Observation, Requirements
 from policies.controller import GoalController
 from policies.ground_geometry import obstacle_rows
 
@@ -70,8 +70,10 @@ class PolicyView:
     def __init__(self, camera: CameraSpec, req: Requirements, appearance: Appearance | None = None,
                  shading: bool = False):
         w, h = req.resolution
+        self.req, self.camera = req, replace(camera, width=int(w), height=int(h))
+        self.scale = (camera.width / int(w), camera.height / int(h))   # the policy's pixels -> the scenario's
         # fresh arrays per frame: they go to the policy as they are (no copy), and a policy may keep them
-        self.renderer = Renderer(replace(camera, width=int(w), height=int(h)), reuse_buffers=False,
+        self.renderer = Renderer(self.camera, reuse_buffers=False,
                                  appearance=appearance)
         shaded = shading or self.renderer.appearance is not None   # shading reads depth and road
         self.needs = Needs(rgb=bool(req.rgb), depth=bool(req.depth) or shaded, road=bool(req.road) or shaded,
@@ -81,6 +83,14 @@ class PolicyView:
         """(rgb, depth, road) at the policy's resolution (buffers it did not declare are not rendered)."""
         f = self.renderer.render(scene, ego, movers, needs=self.needs)
         return f.rgb, f.depth, f.road
+
+    def observation(self, instruction: str, scene, ego, movers, sample_id: str) -> Observation:
+        """The policy's observation from this view alone (what `open_loop.make_observation`
+        makes of it, without the scenario's frame: the loop renders that while the policy works)."""
+        rgb, depth, road = self.render(scene, ego, movers)
+        req = self.req
+        return Observation(instruction, rgb if req.rgb else None, self.camera, depth if req.depth else None,
+                           road if req.road else None, None, sample_id)
 
 
 def policy_view(req: Requirements, camera: CameraSpec, enabled: bool, appearance: Appearance | None = None,

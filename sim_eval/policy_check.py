@@ -7,7 +7,7 @@ second scenario resolution too, and its answers are checked: a Prediction,
 `exist_prob` a probability, `class_probs` three numbers summing to 1,
 polygons N x 2 finite pixel coordinates of the image it was given, ground
 truth read only if declared, `reset()` between episodes, the same answers
-after a reset, `predict_batch` equal to `predict`, and the time per call.
+after a reset, `predict_batch` and `submit` equal to `predict`, and the time per call.
 Each problem is one plain sentence that says how to fix it.
 """
 from __future__ import annotations
@@ -284,6 +284,18 @@ def check_policy(policy: Policy | str, checkpoint: str | None = None, *, options
         elif not all(_same(a, b) for a, b in zip(first[:len(batch_in)], batch_out) if a is not None):
             c.say("predict_batch", "predict_batch answers differ from predict on the same frames: batched and "
                                    "single calls must agree")
+    # submit (the closed loop's call: answered now, or later by the function it returns) must give what predict gives
+    try:
+        late = [policy.submit(o) for o in batch_in]
+        late = [f() if callable(f) else f for f in late]
+    except Exception as exc:  # noqa: BLE001
+        c.say("submit", f"submit raised {type(exc).__name__}: {exc}; it must return a function that gives the "
+                        f"call's Prediction (the base class answers at once)")
+        late = None
+    if late is not None and not all(isinstance(p, Prediction) and _same(a, p)
+                                    for a, p in zip(first[:len(batch_in)], late) if a is not None):
+        c.say("submit", "submit(obs)() answers differ from predict(obs) on the same frames: return a function "
+                        "that gives this call's Prediction")
     ms = float(np.median(c.times)) if c.times else None
     if ms is not None and ms > max_ms:
         c.say("speed", f"a call takes {ms:.0f} ms (median), over the {max_ms:.0f} ms limit: the closed loop's "

@@ -146,14 +146,17 @@ class RemotePolicy(Policy):
             raise PolicyError(f"policy 'remote': health check {self._health_url} failed ({why})")
 
     # -- calls ----------------------------------------------------------------------------------
-    def _call(self, message: dict) -> dict:
-        """Send one request and return the answer with its id (reconnecting on a dropped connection)."""
+    def _call(self, message: dict, sent: bool = False) -> dict:
+        """Send one request (unless `sent`: `submit` sent it) and return the answer with its id
+        (reconnecting and sending again on a dropped connection)."""
         attempt = 0
         while True:
             try:
                 if self._ws is None:
                     self._open()
-                self._send(message)
+                if not sent:
+                    self._send(message)
+                sent = False                 # a retry sends again, on the new connection
                 reply = self._await(message["id"], self.timeout_s)
                 if reply.get("type") == "error":
                     raise RemotePolicyError("server_error", str(reply.get("message", ""))[:500])
@@ -269,7 +272,28 @@ class RemotePolicy(Policy):
 
     def _predict(self, obs: Observation) -> Prediction:
         t = time.perf_counter()
-        reply = self._call({"type": "infer", "id": next(self._ids), "obs": encode_observation(obs)})
+        return self._answer(obs, {"type": "infer", "id": next(self._ids), "obs": encode_observation(obs)}, t, False)
+
+    def submit(self, obs: Observation):
+        """Send the call now and wait for its answer in the returned function, so
+        the loop's work in between overlaps the server's. A send that fails here
+        is made again (with the usual reconnects) when the answer is asked for."""
+        obs = self._visible(obs)
+        t = time.perf_counter()
+        message = {"type": "infer", "id": next(self._ids), "obs": encode_observation(obs)}
+        try:
+            if self._ws is None:
+                self._open()
+            self._send(message)
+            sent = True
+        except Exception:
+            self._close()
+            sent = False
+        return lambda: self._answer(obs, message, t, sent)
+
+    def _answer(self, obs: Observation, message: dict, t: float, sent: bool) -> Prediction:
+        """The prediction for one `infer` call made at `t` (perf_counter)."""
+        reply = self._call(message, sent)
         if reply.get("type") != "prediction" or "prediction" not in reply:
             self._close()
             raise RemotePolicyError("malformed", f"expected a prediction, got {reply.get('type')!r}")

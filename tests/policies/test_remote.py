@@ -186,6 +186,27 @@ def test_dropped_connection_is_reopened_and_stale_answers_skipped(fake):
     assert rp2.predict(obs()).exist_prob == 0.9
 
 
+def test_submit_sends_at_once_and_the_answer_waits_for_it(fake):
+    """`submit` puts the call on the wire (the loop renders meanwhile); the returned function waits for the
+    answer, and a connection dropped in between is reopened and the call sent again."""
+    srv = fake("ok")
+    rp = RemotePolicy(srv.url)
+    answer = rp.submit(obs())
+    deadline = time.monotonic() + 5
+    while srv.infers == 0 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert srv.infers == 1                       # arrived before the answer was asked for
+    pred = answer()
+    assert pred.exist_prob == 0.9 and pred.meta["server_ms"] == 1.5
+    dropped = fake("drop_once")
+    rp2 = RemotePolicy(dropped.url, retries=2, backoff_s=0.01)
+    assert rp2.submit(obs())().exist_prob == 0.9 and dropped.infers == 2
+    rp3 = RemotePolicy(fake("silent").url, timeout_s=0.3, retries=0)
+    with pytest.raises(RemotePolicyError) as e:
+        rp3.submit(obs())()
+    assert e.value.reason == "timeout"
+
+
 def test_a_server_that_goes_away_mid_run_gives_a_connection_error():
     srv = PolicyServer(make_policy("lane-ahead"), ServerConfig(port=0)).start()
     rp = RemotePolicy(srv.url, retries=1, backoff_s=0.01, connect_timeout_s=1)

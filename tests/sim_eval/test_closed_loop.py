@@ -197,3 +197,43 @@ def test_the_loop_steps_the_shipped_gymnasium_env(monkeypatch):
     row = run_episode(spec(BEHIND), make_policy("oracle"), CFG)
     assert made and made[0]["family"] == "curbside" and made[0]["observe"] is False
     assert row["status"] == "ok" and len(steps) == row["steps"]
+
+
+class LateAnswer(Policy):
+    """Lane-ahead at 160x90, answered in two halves (as a remote policy does): it logs when it is asked and when
+    its answer is collected, and what the loop has rendered by then (by frame width)."""
+
+    name = "late-answer"
+    requirements = Requirements(resolution=(160, 90))
+
+    def __init__(self, log):
+        self.log, self.inner = log, make_policy("lane-ahead")
+
+    def _predict(self, obs):
+        return self.inner.predict(obs)
+
+    def submit(self, obs):
+        self.log.append("submit")
+        pred = self.predict(obs)
+        return lambda: self.log.append("answer") or pred
+
+
+def test_a_policy_fed_from_its_view_is_asked_before_the_frame_is_rendered(monkeypatch):
+    """The call goes out before the scenario's frame (its ground truth) is rendered, so a remote policy's
+    forward pass overlaps it; the answer is collected before the car moves, with the same rows."""
+    from envs.render import Renderer
+    log, real = [], Renderer.render
+    monkeypatch.setattr(Renderer, "render", lambda self, *a, **k: log.append(self.camera.width) or real(self, *a, **k))
+    row = run_episode(spec(BEHIND), LateAnswer(log), CFG)
+    per_call = log[log.index(160):][:4]          # after the episode's set-up renders
+    assert row["status"] == "ok" and per_call == [160, "submit", 640, "answer"]
+    assert log.count("submit") == log.count("answer") == row["policy_calls"] > 3
+    monkeypatch.setattr(Renderer, "render", real)
+    at_once = run_episode(spec(BEHIND), AtOnce([]), CFG)      # the default submit: answered in the call
+    for key in ("outcome", "trajectory", "goal_trace"):
+        assert at_once[key] == row[key]
+    assert [f["pred_exists"] for f in at_once["frames"]] == [f["pred_exists"] for f in row["frames"]]
+
+
+class AtOnce(LateAnswer):
+    submit = Policy.submit

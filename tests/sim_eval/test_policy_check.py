@@ -45,6 +45,7 @@ BROKEN = {
     "reset": broken(reset=lambda self: 1 / 0),
     "determinism": broken(_predict=lambda self, obs: Prediction(float(np.random.default_rng().random()), [])),
     "predict_batch": broken(predict_batch=lambda self, batch: []),
+    "submit": broken(submit=lambda self, obs: lambda: Prediction(0.1, [])),
     "speed": broken(_predict=lambda self, obs: (time.sleep(0.03), Prediction(0.9, [TRI]))[1]),
     "requirements": broken(requirements=Requirements(resolution=(0, 0))),
     "name": broken(name=""),
