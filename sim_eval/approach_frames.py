@@ -7,8 +7,8 @@ into a bay) or past every landmark of a no-target scene, frame after frame.
 the oracle in the harness's own closed loop (closed_loop.run_episode, the
 same renderer, controller and per-frame ground truth as `sim-eval run`). A
 recording policy stands in for the oracle: it is handed each grounding frame
-exactly as GENNAV would be (640x360, depth, road) plus the frame's ground
-truth, keeps the frame with probability `cfg.keep` (seeded by the frame id)
+exactly as GENNAV would be (640x360 from the loop's native view, depth,
+road) plus the frame's ground truth (at the scenario's resolution), keeps the frame with probability `cfg.keep` (seeded by the frame id)
 and answers with the oracle's polygons. A kept frame becomes a training
 sample in the store format (policies.gennav.data.build_store): the frame's
 type, and for each target region present in it (its visible mask overlaps
@@ -24,6 +24,7 @@ import hashlib
 import itertools
 import json
 import zlib
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterator
 
@@ -37,6 +38,7 @@ from policies.base import Observation, Policy, Prediction, Requirements
 from policies.baselines import OraclePolicy
 from policies.gennav.config import MIN_APPROACH_DRAW
 from policies.gennav.data import Store, build_store, fit_rects_from_samples
+from policies.registry import make_policy
 from sim_eval.closed_loop import LoopConfig, run_episode
 from sim_eval.errors import UserError
 from sim_eval.gennav import DEFAULT_CACHE
@@ -100,8 +102,8 @@ class ApproachRecorder(Policy):
     name = "approach-recorder"
     requirements = Requirements(rgb=True, depth=True, road=True, resolution=FRAME_SIZE, ground_truth=True)
 
-    def __init__(self, spec, keep: float, seed: int):
-        self.spec, self.keep, self.seed = spec, keep, seed
+    def __init__(self, spec, keep: float, seed: int, miner: Policy | None = None):
+        self.spec, self.keep, self.seed, self.miner = spec, keep, seed, miner
         self.oracle = OraclePolicy()
         self.samples: list[dict] = []
         self.skipped = 0
@@ -110,11 +112,13 @@ class ApproachRecorder(Policy):
         gt = obs.ground_truth
         Hr, Wr = gt.mask.shape
         sx, sy = obs.camera.width / Wr, obs.camera.height / Hr     # rendered -> the frame handed over
-        if kept(obs.sample_id, self.keep, self.seed):
+        mined = self.miner is not None and self.miner.predict(obs).exists != gt.exists   # its GT is stripped
+        if mined or kept(obs.sample_id, self.keep, self.seed):
             s = self._sample(obs, (sx, sy))
             if s is None:
                 self.skipped += 1
             else:
+                s["annotation"]["mined"] = bool(mined)
                 self.samples.append(s)
         return self.oracle.predict(obs).scaled(sx, sy)   # the loop maps the answer back by 1/sx, 1/sy
 
@@ -144,10 +148,16 @@ def _target_masks(targets: list[dict], h: int, w: int) -> list[np.ndarray]:
     return out
 
 
+@lru_cache(maxsize=2)
+def _miner(checkpoint: str) -> Policy:
+    """The mining model, built once per process (workers build their own)."""
+    return make_policy("gennav", checkpoint=checkpoint)
+
+
 def episode_samples(job) -> list[dict]:
-    """The kept frames of one episode (spec, keep, seed), in step order."""
-    spec, keep, seed = job
-    rec = ApproachRecorder(spec, keep, seed)
+    """The kept frames of one episode (spec, keep, seed[, mine_with]), in step order."""
+    spec, keep, seed, *mine = job
+    rec = ApproachRecorder(spec, keep, seed, _miner(mine[0]) if mine and mine[0] else None)
     row = run_episode(spec, rec, LoopConfig())
     for s in rec.samples:
         s["annotation"]["episode_outcome"] = row.get("outcome")
@@ -162,14 +172,17 @@ def approach_samples(cfg, workers: int = 1) -> Iterator[dict]:
         if draw in TEST_DRAWS or draw < MIN_APPROACH_DRAW:
             raise UserError(f"approach frames: draw {draw}; allowed: train-only draws >= {MIN_APPROACH_DRAW}")
         for name in cfg.suites:
-            jobs = ((spec, cfg.keep, cfg.seed) for spec in build_suite(name, draw))
+            jobs = ((spec, cfg.keep, cfg.seed, cfg.mine_with) for spec in build_suite(name, draw))
             for samples in ordered_map(episode_samples, jobs, workers, chunksize=1):
                 yield from samples
 
 
 def approach_key(cfg) -> dict:
     """What the approach frames depend on (a store's cache key)."""
-    return {"approach": to_dict(cfg), "generator": generator_fingerprint()}
+    key = {"approach": to_dict(cfg), "generator": generator_fingerprint(), "view": "native"}
+    if cfg.mine_with:                        # the miner's weights, not its path
+        key["miner_sha256"] = hashlib.sha256(Path(cfg.mine_with).read_bytes()).hexdigest()
+    return key
 
 
 def prepare_approach_stores(gcfg, n: int, val_n: int = 1000, seed: int = 0, workers: int = 2, cache=None,

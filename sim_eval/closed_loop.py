@@ -236,7 +236,7 @@ def _ground(ep: _Episode, step: int, ego, speed: float) -> bool:
     spec, policy, clock, scene, cfg = ep.spec, ep.policy, ep.clock, ep.scene, ep.cfg
     movers = ep.env.unwrapped.movers()
     frame, submit_ms = None, 0.0
-    if ep.pview is not None and ep.stressor is None:   # the view alone makes the observation (no GT read)
+    if ep.pview is not None and ep.stressor is None and not policy.requirements.ground_truth:   # the view alone
         obs = ep.pview.observation(spec.instruction, scene, ego, movers, f"{spec.id}@{step}")
         sx, sy = ep.pview.scale
     else:

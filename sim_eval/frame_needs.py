@@ -95,9 +95,10 @@ class PolicyView:
 
 def policy_view(req: Requirements, camera: CameraSpec, enabled: bool, appearance: Appearance | None = None,
                 shading: bool = False) -> PolicyView | None:
-    """A PolicyView when enabled and the policy asks for another resolution
-    (and reads no ground truth, which is at the scenario's resolution)."""
-    if not enabled or req.resolution is None or req.ground_truth:
+    """A PolicyView when enabled and the policy asks for another resolution.
+    A policy that reads ground truth gets it at the scenario's resolution, as
+    with the resized view (`open_loop.make_observation`)."""
+    if not enabled or req.resolution is None:
         return None
     if tuple(req.resolution) == (camera.width, camera.height):
         return None

@@ -103,7 +103,7 @@ def run_episodes(backend, job: EpisodeJob, specs: list[ScenarioSpec], out_dir, r
     backend.start(job)
     info = backend.info
     pol = policy_identity(info.get("describe"), info.get("policy"), checkpoint)
-    view_matters = not info.get("reads_ground_truth", False) and info.get("declares_resolution", True)
+    view_matters = info.get("declares_resolution", True)
     run = RunDir.open(out_dir, closed_identity(pol, job.cfg, suite_label(suite), view_matters), resume,
                       closed_run_info(pol, specs, suite))
     run.write_scenarios(specs, job.cfg)

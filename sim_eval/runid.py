@@ -131,7 +131,7 @@ def describe_policy(policy) -> dict:
 
 def closed_identity(pol: dict, cfg, suite: str | None = None, view_matters: bool = True) -> RunIdentity:
     """`view_matters`: the policy may get a policy view (it declares a
-    resolution and reads no ground truth); the view is recorded only then, and
+    resolution); the view is recorded only then, and
     only when native (a resized run has the identity of runs made before the
     option existed)."""
     from envs.config import to_dict

@@ -17,6 +17,7 @@ Ablation switches (the paper's Table 3): `ldpm.enabled=false` (Model i),
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -194,18 +195,25 @@ class ApproachConfig:
     episodes of `suites` (draws `draw_start`, `draw_start` + 1, ...: train-only,
     at least MIN_APPROACH_DRAW), each grounding frame kept with probability
     `keep` (seeded by `seed` and the frame's id). They follow the open-loop
-    samples in the store; their share is n / (n + open-loop samples)."""
+    samples in the store; their share is n / (n + open-loop samples).
+    `mine_with`: a GENNAV checkpoint shown every frame too; a frame it gets
+    wrong (a target seen where none is present, or none where one is) is kept
+    whatever `keep` says (hard examples, persisting over frames)."""
 
     n: int = 8000
     suites: tuple[str, ...] = ("core", "parking-reach")
     draw_start: int = 5000
     keep: float = 0.5
     seed: int = 0
+    mine_with: str | None = None
 
     def _validate(self, path: str) -> None:
         check_range(path, "n", self.n, 1, 10**7)
         check_range(path, "keep", self.keep, 0.01, 1.0)
         check_range(path, "draw_start", self.draw_start, MIN_APPROACH_DRAW, 10**8)
+        if self.mine_with is not None and not (isinstance(self.mine_with, str) and os.path.isfile(self.mine_with)):
+            raise ConfigError(f"{path}.mine_with" if path else "mine_with",
+                              f"{self.mine_with!r} is not a file; allowed: a GENNAV checkpoint path, or null")
         bad = [s for s in self.suites if s not in APPROACH_SUITES]
         if bad or not self.suites:
             raise ConfigError(f"{path}.suites" if path else "suites",

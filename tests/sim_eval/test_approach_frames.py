@@ -1,10 +1,12 @@
 """Closed-loop approach frames (sim_eval.approach_frames) and `sim-eval train --approach-n`."""
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
+from envs.config import ConfigError, from_dict
 from policies.gennav.config import ApproachConfig, preset
 from policies.gennav.data import targets_of
 from sim_eval.approach_frames import episode_samples, kept, prepare_approach_stores
@@ -66,6 +68,48 @@ def test_kept_frames_are_deterministic_per_seed(episodes):
     assert ids != [s["annotation"]["sample_id"] for s in c]
     share = np.mean([kept(f"core-d5000-000@{i}", 0.3, 0) for i in range(2000)])
     assert 0.25 < share < 0.35
+
+
+def test_frames_come_from_the_native_view(episodes):
+    """The recorder declares GENNAV's 640x360: its frames are rendered at that size (the loop's default view),
+    not the scenario's frame area-resized, so they match what gennav is fed in `sim-eval run`."""
+    from sim_eval.approach_frames import ApproachRecorder
+    from sim_eval.closed_loop import LoopConfig, run_episode
+    frames = {}
+    for native in (True, False):
+        rec = ApproachRecorder(episodes[3], 1.0, 0)
+        run_episode(episodes[3], rec, LoopConfig(render_at_policy_resolution=native))
+        frames[native] = {s["annotation"]["sample_id"]: s for s in rec.samples}
+    first = sorted(set(frames[True]) & set(frames[False]))[0]
+    a, b = frames[True][first], frames[False][first]
+    assert a["rgb"].shape == b["rgb"].shape == (360, 640, 3) and not np.array_equal(a["rgb"], b["rgb"])
+    assert np.abs(a["rgb"].astype(int) - b["rgb"].astype(int)).mean() < 12     # the same scene, resampled
+    assert [s["annotation"]["sample_id"] for s in episode_samples((episodes[3], 1.0, 0))] == list(frames[True])
+
+
+def test_a_miner_keeps_the_frames_it_gets_wrong(episodes):
+    """`mine_with`: every frame the mining model gets wrong is kept (a false target on a no-target episode,
+    a miss where a target is present), the others only with probability `keep`."""
+    from policies.base import Observation
+    from policies.registry import make_policy
+    ckpt = "policies/checkpoints/gennav.pt"
+    gennav = make_policy("gennav", checkpoint=ckpt)
+    spec = episodes[3]
+    plain = episode_samples((spec, 1.0, 0))
+    wrong = set()
+    for s in plain:      # the same frames, judged here by the same model
+        a = s["annotation"]
+        obs = Observation(a["instruction"], s["rgb"], replace(spec.camera, width=640, height=360), s["depth"],
+                          s["road"], None, a["sample_id"])
+        if gennav.predict(obs).exists != (a["type"] != "no-target"):
+            wrong.add(a["sample_id"])
+    mined = episode_samples((spec, 0.01, 0, ckpt))
+    got = {s["annotation"]["sample_id"] for s in mined if s["annotation"]["mined"]}
+    assert got == wrong and wrong                 # this episode has frames the model gets wrong
+    assert all(s["annotation"]["mined"] or kept(s["annotation"]["sample_id"], 0.01, 0) for s in mined)
+    assert from_dict(ApproachConfig, {"mine_with": ckpt}).mine_with == ckpt
+    with pytest.raises(ConfigError, match="mine_with.*not a file"):
+        from_dict(ApproachConfig, {"mine_with": "no/such.pt"})
 
 
 def test_mixed_store_holds_open_loop_then_approach_frames(tmp_path):
