@@ -301,6 +301,8 @@ def _remote(checkpoint: str | None = None, **kw) -> Policy:
 GENNAV_OPTIONS = (
     Option("threads", int, None, 1, 64, help="torch threads"),
     Option("clip_to_road", bool, None, help="clip polygons to the road mask"),
+    Option("exist_threshold", float, None, 0.01, 0.99,
+           help="p(target) that counts as 'a target' (default: the checkpoint's, tuned on validation)"),
     Option("backbone_path", str, None, help="image backbone weights on disk"),
     Option("text_path", str, None, help="text encoder directory on disk"),
 )

@@ -108,7 +108,7 @@ def load_checkpoint(path: str | Path, expect: GennavConfig | None = None, model_
     if model_overrides:
         # inference-only switches (e.g. clip_to_road, an external backbone path) may be changed
         d = config_to_dict(cfg)
-        allowed = {"clip_to_road", "depth_source", "road_source"}
+        allowed = {"clip_to_road", "depth_source", "road_source", "exist_threshold"}
         for k, v in model_overrides.items():
             if k == "backbone_path":
                 d["model"]["backbone"]["path"] = v

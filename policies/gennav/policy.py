@@ -75,13 +75,15 @@ class GennavPolicy(Policy):
 
     def __init__(self, checkpoint: str | Path | None = None, preset: str = "gennav", threads: int | None = None,
                  clip_to_road: bool | None = None, backbone_path: str | None = None, text_path: str | None = None,
-                 model=None, cfg=None, text_cache: TextCache | None = None):
+                 model=None, cfg=None, text_cache: TextCache | None = None, exist_threshold: float | None = None):
         if threads:
             torch.set_num_threads(int(threads))
         self.name = preset
         overrides = {}
         if clip_to_road is not None:
             overrides["clip_to_road"] = bool(clip_to_road)
+        if exist_threshold is not None:
+            overrides["exist_threshold"] = float(exist_threshold)
         if backbone_path:
             overrides["backbone_path"] = backbone_path
         if text_path:

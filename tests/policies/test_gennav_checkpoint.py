@@ -73,6 +73,28 @@ def test_policy_round_trip_identical_predictions(tmp_path):
         assert np.array_equal(x, y)
 
 
+def test_exist_threshold_option_moves_the_decision(tmp_path):
+    """`exist_threshold` (a policy option) replaces the checkpoint's tuned threshold: the same raw p(target)
+    maps to 0.5 at the given threshold, so a lower one says "a target" at least as often."""
+    from envs.spec import CameraSpec
+    from policies.base import Observation
+    from policies.gennav.policy import GennavPolicy
+    from policies.registry import PolicyError, make_policy
+    cfg, net = _net(tmp_path)
+    p = save_checkpoint(tmp_path / "m.pt", net, cfg)
+    probs = {}
+    for t in (0.02, None, 0.98):
+        pol = GennavPolicy(checkpoint=p, exist_threshold=t)
+        assert pol.cfg.model.exist_threshold == (cfg.model.exist_threshold if t is None else t)
+        s = synthetic_sample(3)
+        o = Observation(s["annotation"]["instruction"], s["rgb"], CameraSpec(width=128, height=64), s["depth"],
+                        s["road"])
+        probs[t] = pol.predict(o).exist_prob
+    assert probs[0.02] > probs[None] > probs[0.98]
+    with pytest.raises(PolicyError, match="exist_threshold"):
+        make_policy("gennav", exist_threshold=1.5)
+
+
 def _one_line(exc, path):
     msg = str(exc.value)
     assert "\n" not in msg and str(path) in msg
