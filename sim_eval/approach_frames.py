@@ -180,7 +180,10 @@ def approach_samples(cfg, workers: int = 1) -> Iterator[dict]:
 def approach_key(cfg) -> dict:
     """What the approach frames depend on (a store's cache key)."""
     key = {"approach": to_dict(cfg), "generator": generator_fingerprint(), "view": "native"}
-    if cfg.mine_with:                        # the miner's weights, not its path
+    if cfg.mine_with:                        # the miner's weights, not its path (checked when the frames are made)
+        if not Path(cfg.mine_with).is_file():
+            raise UserError(f"data.approach.mine_with: {cfg.mine_with!r} is not a file; "
+                            f"allowed: a GENNAV checkpoint path, or null")
         key["miner_sha256"] = hashlib.sha256(Path(cfg.mine_with).read_bytes()).hexdigest()
     return key
 

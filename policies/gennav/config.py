@@ -17,7 +17,6 @@ Ablation switches (the paper's Table 3): `ldpm.enabled=false` (Model i),
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -211,9 +210,9 @@ class ApproachConfig:
         check_range(path, "n", self.n, 1, 10**7)
         check_range(path, "keep", self.keep, 0.01, 1.0)
         check_range(path, "draw_start", self.draw_start, MIN_APPROACH_DRAW, 10**8)
-        if self.mine_with is not None and not (isinstance(self.mine_with, str) and os.path.isfile(self.mine_with)):
+        if self.mine_with is not None and not (isinstance(self.mine_with, str) and self.mine_with):
             raise ConfigError(f"{path}.mine_with" if path else "mine_with",
-                              f"{self.mine_with!r} is not a file; allowed: a GENNAV checkpoint path, or null")
+                              f"{self.mine_with!r} is not allowed; allowed: a GENNAV checkpoint path, or null")
         bad = [s for s in self.suites if s not in APPROACH_SUITES]
         if bad or not self.suites:
             raise ConfigError(f"{path}.suites" if path else "suites",

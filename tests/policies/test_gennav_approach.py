@@ -1,4 +1,5 @@
 """The GENNAV config's closed-loop approach switch (data.approach) and the shipped gennav-cl.pt."""
+import hashlib
 import json
 
 import pytest
@@ -40,10 +41,15 @@ def test_suites_are_builders_and_draws_stay_clear_of_dev_and_test():
 def test_the_shipped_approach_checkpoint_loads_by_name():
     p = make_policy("gennav-cl")
     assert p.name == "gennav-cl" and p.checkpoint.endswith("gennav-cl.pt")
-    assert p.cfg.data.approach == ApproachConfig(n=8000, suites=("core", "parking-reach"), draw_start=5000)
-    meta = json.loads(default_checkpoint("gennav-cl").with_suffix(".json").read_text())
+    assert p.cfg.data.approach == ApproachConfig(n=8000, suites=("core", "parking-reach"), draw_start=5000,
+                                                 mine_with="policies/checkpoints/gennav.pt")
+    path = default_checkpoint("gennav-cl")
+    meta = json.loads(path.with_suffix(".json").read_text())
     assert meta["command"].startswith("sim-eval train ") and "--approach-n 8000" in meta["command"]
-    assert meta["mix"]["approach_share"] == 0.5
+    assert "finetune-approach-mined.json" in meta["command"] and meta["command"] == p.meta["command"]
+    assert meta["mix"]["approach_share"] == 0.5 and meta["mix"]["key"]["view"] == "native"
+    assert meta["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert meta["exist_threshold"] == p.cfg.model.exist_threshold
 
 
 @pytest.mark.parametrize("keep, epoch", [("best", 1), ("last", 3)])

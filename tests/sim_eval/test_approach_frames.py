@@ -9,7 +9,8 @@ import pytest
 from envs.config import ConfigError, from_dict
 from policies.gennav.config import ApproachConfig, preset
 from policies.gennav.data import targets_of
-from sim_eval.approach_frames import episode_samples, kept, prepare_approach_stores
+from sim_eval.approach_frames import approach_key, episode_samples, kept, prepare_approach_stores
+from sim_eval.errors import UserError
 from sim_eval.cli import main
 from sim_eval.suites import build_suite
 
@@ -108,8 +109,10 @@ def test_a_miner_keeps_the_frames_it_gets_wrong(episodes):
     assert got == wrong and wrong                 # this episode has frames the model gets wrong
     assert all(s["annotation"]["mined"] or kept(s["annotation"]["sample_id"], 0.01, 0) for s in mined)
     assert from_dict(ApproachConfig, {"mine_with": ckpt}).mine_with == ckpt
-    with pytest.raises(ConfigError, match="mine_with.*not a file"):
-        from_dict(ApproachConfig, {"mine_with": "no/such.pt"})
+    with pytest.raises(ConfigError, match="mine_with"):
+        from_dict(ApproachConfig, {"mine_with": 3})
+    with pytest.raises(UserError, match="mine_with.*not a file"):      # checked where the frames are made
+        approach_key(ApproachConfig(mine_with="no/such.pt"))
 
 
 def test_mixed_store_holds_open_loop_then_approach_frames(tmp_path):
