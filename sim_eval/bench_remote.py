@@ -31,6 +31,7 @@ from policies.base import Observation, Policy, Prediction, Requirements
 from policies.baselines import lane_region
 from policies.registry import PolicyError, make_policy
 from sim_eval.closed_loop import LoopConfig, run_episode
+from sim_eval.metrics.summary_intervals import bootstrap_ratio
 from sim_eval.run import load_episodes
 from sim_eval.suites import suite_path
 
@@ -111,14 +112,14 @@ def _median_ms(policies: list[Policy], obs: Observation, calls: int) -> list[flo
     return [float(np.median(t_p)) for t_p in ts]
 
 
-def _interleaved_walls(specs, policies: dict[str, Policy], cfg) -> tuple[dict, list[float], bool]:
+def _interleaved_walls(specs, policies: dict[str, Policy], cfg) -> tuple[dict, list[tuple[float, float]], bool]:
     """Each episode twice per policy, in the order in-process, remote, remote,
     in-process (the next episode remote first): a load that drifts within the
     benchmark hits both alike at the scale of one episode, not of a whole suite.
-    Returns the wall seconds per policy, each episode's in-process/remote wall
-    ratio, and whether every run of an episode ended the same way."""
+    Returns the wall seconds per policy, each episode's (in-process, remote)
+    wall seconds, and whether every run of an episode ended the same way."""
     wall = dict.fromkeys(policies, 0.0)
-    ratios, same = [], True
+    pairs, same = [], True
     first, second = "inprocess", "remote"
     for i, spec in enumerate(specs):
         order = (first, second, second, first) if i % 2 == 0 else (second, first, first, second)
@@ -130,9 +131,9 @@ def _interleaved_walls(specs, policies: dict[str, Policy], cfg) -> tuple[dict, l
             outcomes.add(row.get("outcome"))
         for kind, w in ep_wall.items():
             wall[kind] += w
-        ratios.append(ep_wall["inprocess"] / ep_wall["remote"])
+        pairs.append((ep_wall["inprocess"], ep_wall["remote"]))
         same = same and len(outcomes) == 1
-    return wall, ratios, same
+    return wall, pairs, same
 
 
 def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = None, loop_policy: str = "gennav",
@@ -158,13 +159,15 @@ def bench_remote(calls: int = 60, suite: str = "smoke", episodes: int | None = N
                     "remote": make_policy("remote", url=srv.url, shm=shm)}
         for policy in policies.values():
             run_episode(specs[0], policy, cfg)                        # warm-up: JIT, caches, connection
-        wall, ratios, same = _interleaved_walls(specs, policies, cfg)
+        wall, pairs, same = _interleaved_walls(specs, policies, cfg)
         policies["remote"].close()
     n = 2 * len(specs)
     out.update({"loop_policy": loop_policy, "suite": suite, "episodes": len(specs), "rounds": "ABBA per episode",
                 "episodes_per_min_inprocess": round(60 * n / wall["inprocess"], 2),
                 "episodes_per_min_remote": round(60 * n / wall["remote"], 2),
                 "remote_over_inprocess": round(wall["inprocess"] / wall["remote"], 3),
-                "remote_over_inprocess_episode_median": round(float(np.median(ratios)), 3),
+                # resampling episodes: how far this run's pooled ratio could move with other episodes
+                "remote_over_inprocess_ci": [round(v / 100, 3) for v in bootstrap_ratio(*zip(*pairs))],
+                "remote_over_inprocess_episode_median": round(float(np.median([a / b for a, b in pairs])), 3),
                 "same_outcomes": same})
     return out

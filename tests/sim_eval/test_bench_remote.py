@@ -1,4 +1,6 @@
 """The closed-loop part of `sim-eval bench remote`: episodes interleaved per episode."""
+import pytest
+
 from policies.registry import make_policy
 from sim_eval.bench_remote import _interleaved_walls
 from sim_eval.closed_loop import LoopConfig
@@ -24,8 +26,19 @@ def test_each_episode_runs_abba_and_the_next_baab():
     specs = load_episodes(suite_path("smoke"), 2)
     log: list[str] = []
     policies = {"inprocess": _Spy(make_policy("oracle"), "A", log), "remote": _Spy(make_policy("oracle"), "B", log)}
-    wall, ratios, same = _interleaved_walls(specs, policies, LoopConfig())
+    wall, pairs, same = _interleaved_walls(specs, policies, LoopConfig())
     assert log == list("ABBABAAB")
-    assert len(ratios) == 2 and all(r > 0 for r in ratios)
-    assert wall["inprocess"] > 0 and wall["remote"] > 0
+    assert len(pairs) == 2 and all(a > 0 and b > 0 for a, b in pairs)
+    assert wall["inprocess"] == pytest.approx(sum(a for a, _ in pairs))
+    assert wall["remote"] == pytest.approx(sum(b for _, b in pairs))
     assert same                      # the oracle ends every run of an episode the same way
+
+
+def test_the_ratio_interval_resamples_episodes():
+    """The benchmark's interval of remote/in-process: a percentile bootstrap over episodes, around the pooled
+    ratio, wider when the episodes disagree."""
+    from sim_eval.metrics.summary_intervals import bootstrap_ratio
+    same = bootstrap_ratio([1.0] * 10, [1.1] * 10)
+    assert same == [pytest.approx(100 / 1.1, abs=0.01)] * 2
+    lo, hi = bootstrap_ratio([1.0, 1.0, 1.0, 1.0], [0.8, 1.0, 1.2, 1.4])
+    assert lo < 100 * 4 / 4.4 < hi and hi - lo > 5
