@@ -40,21 +40,40 @@ def _harness_share(out: dict, policy: str) -> float | None:
     return (out.get("policies", {}).get(policy) or {}).get("harness_share_percent")
 
 
-def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None) -> tuple[float, float | None]:
-    """(episodes/min, harness share %) of `bench loop --policy` run in `tree`."""
+def loop_command(policy: str, suite: str, episodes: int | None, view: str | None, tree_help: str) -> list[str]:
+    """The `bench loop` command for a tree whose `bench loop --help` is `tree_help`. `view`
+    (native/resized) is passed where the tree has `--policy-view`; a tree from before the option
+    has only the resized view, so `native` cannot be asked of it (ValueError)."""
     cmd = [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--json", "--policy", policy, "--suite", suite]
     if episodes:
         cmd += ["--episodes", str(episodes)]
+    if view is not None:
+        if "--policy-view" in tree_help:
+            cmd += ["--policy-view", view]
+        elif view != "resized":
+            raise ValueError(f"--policy-view {view}: this tree has only the resized view; allowed: resized")
+    return cmd
+
+
+def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None,
+               view: str | None = None) -> tuple[float, float | None]:
+    """(episodes/min, harness share %) of `bench loop --policy` run in `tree`."""
     env = {**os.environ, "PYTHONPATH": str(tree), "HF_HUB_OFFLINE": "1"}
+    tree_help = "" if view is None else subprocess.run(
+        [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--help"], cwd=tree, env=env,
+        capture_output=True, text=True).stdout
+    cmd = loop_command(policy, suite, episodes, view, tree_help)
     res = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
     out = json.loads(res.stdout.strip().splitlines()[-1])
     return _episodes_per_min(out, policy), _harness_share(out, policy)
 
 
 def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smoke",
-            episodes: int | None = None, rounds: int = 2, this: str | None = None) -> dict:
+            episodes: int | None = None, rounds: int = 2, this: str | None = None, view: str | None = None) -> dict:
     """`this`: a commit to measure instead of the working tree (checked out
-    too, so the tree can be edited while the benchmark runs)."""
+    too, so the tree can be edited while the benchmark runs). `view`: the
+    policy view both trees run with (None: each tree's own default, which
+    differs across the 2026-12-18 change to native)."""
     ref = commit or default_reference()
     with tempfile.TemporaryDirectory(prefix="sim-eval-ref-") as d:
         tree = Path(d) / "ref"
@@ -68,8 +87,8 @@ def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smo
                 trees.append(mine)
             runs, shares = [], []
             for _ in range(rounds):
-                (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, policy, suite, episodes),
-                                                                bench_tree(mine, policy, suite, episodes))
+                (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, policy, suite, episodes, view),
+                                                                bench_tree(mine, policy, suite, episodes, view))
                 runs.append({"reference": ref_epm, "this": this_epm})
                 shares.append({"reference": ref_share, "this": this_share})
         finally:
@@ -77,7 +96,7 @@ def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smo
                 _git("worktree", "remove", "--force", str(t))
     last = runs[-1]
     return {"reference_commit": ref, "this_commit": _git("rev-parse", this or "HEAD"), "policy": policy,
-            "suite": suite, "episodes_per_min": runs, "harness_share_percent": shares,
+            "suite": suite, "policy_view": view or "each tree's default", "episodes_per_min": runs, "harness_share_percent": shares,
             "ratio": round(last["this"] / last["reference"], 2),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
@@ -90,8 +109,15 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--this", default=None, help="a commit to measure instead of the working tree")
+    ap.add_argument("--policy-view", choices=("native", "resized"), default=None,
+                    help="the policy view both trees run with (default: each tree's own)")
     a = ap.parse_args(argv)
-    print(json.dumps(compare(a.commit, a.policy, a.suite, a.episodes, a.rounds, a.this)))
+    try:
+        out = compare(a.commit, a.policy, a.suite, a.episodes, a.rounds, a.this, a.policy_view)
+    except ValueError as exc:
+        print(f"bench_compare: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(out))
     return 0
 
 
