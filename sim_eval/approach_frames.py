@@ -8,8 +8,10 @@ the oracle in the harness's own closed loop (closed_loop.run_episode, the
 same renderer, controller and per-frame ground truth as `sim-eval run`). A
 recording policy stands in for the oracle: it is handed each grounding frame
 exactly as GENNAV would be (640x360 from the loop's native view, depth,
-road) plus the frame's ground truth (at the scenario's resolution), keeps the frame with probability `cfg.keep` (seeded by the frame id)
-and answers with the oracle's polygons. A kept frame becomes a training
+road) plus the frame's ground truth (at the scenario's resolution), keeps
+the frame with probability `cfg.keep` (seeded by the frame id), or always
+when `cfg.mine_with`'s model gets it wrong, and answers with the oracle's
+polygons. A kept frame becomes a training
 sample in the store format (policies.gennav.data.build_store): the frame's
 type, and for each target region present in it (its visible mask overlaps
 its amodal polygon) the amodal polygon clipped to the image.

@@ -55,15 +55,21 @@ def loop_command(policy: str, suite: str, episodes: int | None, view: str | None
     return cmd
 
 
-def bench_tree(tree: Path, policy: str, suite: str, episodes: int | None,
-               view: str | None = None) -> tuple[float, float | None]:
-    """(episodes/min, harness share %) of `bench loop --policy` run in `tree`."""
-    env = {**os.environ, "PYTHONPATH": str(tree), "HF_HUB_OFFLINE": "1"}
+def _env(tree: Path) -> dict:
+    return {**os.environ, "PYTHONPATH": str(tree), "HF_HUB_OFFLINE": "1"}
+
+
+def tree_command(tree: Path, policy: str, suite: str, episodes: int | None, view: str | None) -> list[str]:
+    """`loop_command` for `tree`, asking its own `bench loop --help` only when a view is given."""
     tree_help = "" if view is None else subprocess.run(
-        [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--help"], cwd=tree, env=env,
+        [sys.executable, "-m", "sim_eval.cli", "bench", "loop", "--help"], cwd=tree, env=_env(tree),
         capture_output=True, text=True).stdout
-    cmd = loop_command(policy, suite, episodes, view, tree_help)
-    res = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
+    return loop_command(policy, suite, episodes, view, tree_help)
+
+
+def bench_tree(tree: Path, cmd: list[str], policy: str) -> tuple[float, float | None]:
+    """(episodes/min, harness share %) of the `bench loop` command `cmd` run in `tree`."""
+    res = subprocess.run(cmd, cwd=tree, env=_env(tree), check=True, capture_output=True, text=True)
     out = json.loads(res.stdout.strip().splitlines()[-1])
     return _episodes_per_min(out, policy), _harness_share(out, policy)
 
@@ -85,10 +91,11 @@ def compare(commit: str | None = None, policy: str = "oracle", suite: str = "smo
                 mine = Path(d) / "this"
                 _git("worktree", "add", "--detach", str(mine), this)
                 trees.append(mine)
+            ref_cmd, this_cmd = (tree_command(t, policy, suite, episodes, view) for t in (tree, mine))
             runs, shares = [], []
             for _ in range(rounds):
-                (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, policy, suite, episodes, view),
-                                                                bench_tree(mine, policy, suite, episodes, view))
+                (ref_epm, ref_share), (this_epm, this_share) = (bench_tree(tree, ref_cmd, policy),
+                                                                bench_tree(mine, this_cmd, policy))
                 runs.append({"reference": ref_epm, "this": this_epm})
                 shares.append({"reference": ref_share, "this": this_share})
         finally:

@@ -286,8 +286,7 @@ def check_policy(policy: Policy | str, checkpoint: str | None = None, *, options
                                    "single calls must agree")
     # submit (the closed loop's call: answered now, or later by the function it returns) must give what predict gives
     try:
-        late = [policy.submit(o) for o in batch_in]
-        late = [f() if callable(f) else f for f in late]
+        late = [policy.submit(o)() for o in batch_in]
     except Exception as exc:  # noqa: BLE001
         c.say("submit", f"submit raised {type(exc).__name__}: {exc}; it must return a function that gives the "
                         f"call's Prediction (the base class answers at once)")
